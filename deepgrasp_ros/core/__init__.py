@@ -1,0 +1,46 @@
+"""ROS-free core of deepgrasp_ros: numpy / torch / opencv / pinocchio only. No rclpy import anywhere below here.
+
+The public API (DESIGN.md section 4) is re-exported here lazily, so that `import deepgrasp_ros.core` stays cheap and
+importing one concept does not pull in torch or pinocchio.
+"""
+from __future__ import annotations
+
+import importlib
+
+# public name -> module (inside deepgrasp_ros.core) that defines it
+_EXPORTS = {
+    'GraspRectangle': 'rectangles',
+    'rectangle_corners': 'rectangles',
+    'rectangle_params': 'rectangles',
+    'rectangle_iou': 'rectangles',
+    'rectangle_metric': 'rectangles',
+    'point_metric': 'rectangles',
+    'angles_equal': 'rectangles',
+    'angle_difference': 'rectangles',
+    'CornellSample': 'cornell',
+    'load_cornell_image': 'cornell',
+    'CameraIntrinsics': 'rgbd',
+    'GraspPose': 'grasp_pose',
+    'grasp_pose_from_rectangle': 'grasp_pose',
+    'RobotModel': 'kinematics',
+    'IKResult': 'kinematics',
+    'load_robot': 'kinematics',
+    'GraspDetector': 'detector',
+    'load_detector': 'detector',
+}
+
+
+def __getattr__(name: str):
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f'module {__name__!r} has no attribute {name!r}')
+    value = getattr(importlib.import_module(f'{__name__}.{module}'), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(list(globals()) + list(_EXPORTS))
+
+
+__all__ = list(_EXPORTS)

@@ -1,0 +1,172 @@
+"""Oriented grasp rectangles and the paper's detection metrics.
+
+Convention (DESIGN.md section 3), image plane in pixels, x right, y down:
+  * corners p1, p2, p3, p4 in the order of the Cornell files;
+  * edge p1->p2 runs along the closing direction (across the object): its length is the opening width w;
+  * edges p2->p3 and p4->p1 are the gripper plates: their length is the plate length h;
+  * angle theta is the direction of p1->p2, atan2(dy, dx), in radians; grasps are equal modulo pi.
+
+    u = (cos theta, sin theta)     closing direction
+    v = (-sin theta, cos theta)    plate direction
+    p1 = c - w/2 u - h/2 v,  p2 = c + w/2 u - h/2 v,  p3 = c + w/2 u + h/2 v,  p4 = c - w/2 u + h/2 v
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Iterable, Sequence
+
+import numpy as np
+import shapely
+
+from deepgrasp_ros.errors import InputError
+
+
+@dataclass(frozen=True)
+class GraspRectangle:
+    """A grasp rectangle by its parameters (pixels, radians)."""
+
+    cx: float
+    cy: float
+    angle: float
+    width: float
+    height: float
+
+    @property
+    def center(self) -> np.ndarray:
+        return np.array([self.cx, self.cy], dtype=np.float64)
+
+    def corners(self) -> np.ndarray:
+        return rectangle_corners(self.cx, self.cy, self.angle, self.width, self.height)
+
+    @classmethod
+    def from_corners(cls, corners) -> 'GraspRectangle':
+        cx, cy, angle, width, height = rectangle_params(corners)
+        return cls(cx, cy, angle, width, height)
+
+    def to_dict(self) -> dict:
+        """JSON-friendly description (angle in degrees, as printed output uses degrees)."""
+        return {
+            'center': [float(self.cx), float(self.cy)],
+            'angle_deg': float(math.degrees(normalize_angle(self.angle))),
+            'width_px': float(self.width),
+            'height_px': float(self.height),
+            'corners': self.corners().tolist(),
+        }
+
+
+def rectangle_corners(cx: float, cy: float, angle: float, width: float, height: float) -> np.ndarray:
+    """(4, 2) corners [p1, p2, p3, p4] of the rectangle in the Cornell order."""
+    u = np.array([math.cos(angle), math.sin(angle)])
+    v = np.array([-math.sin(angle), math.cos(angle)])
+    c = np.array([cx, cy], dtype=np.float64)
+    hw, hh = 0.5 * width * u, 0.5 * height * v
+    return np.stack([c - hw - hh, c + hw - hh, c + hw + hh, c - hw + hh])
+
+
+def rectangle_corners_batch(centers: np.ndarray, angles: np.ndarray, widths: np.ndarray,
+                            heights: np.ndarray) -> np.ndarray:
+    """Vectorised rectangle_corners: (N, 2), (N,), (N,), (N,) -> (N, 4, 2)."""
+    centers = np.asarray(centers, dtype=np.float64).reshape(-1, 2)
+    angles = np.asarray(angles, dtype=np.float64).reshape(-1)
+    u = np.stack([np.cos(angles), np.sin(angles)], axis=1)
+    v = np.stack([-np.sin(angles), np.cos(angles)], axis=1)
+    hw = 0.5 * np.asarray(widths, dtype=np.float64).reshape(-1, 1) * u
+    hh = 0.5 * np.asarray(heights, dtype=np.float64).reshape(-1, 1) * v
+    return np.stack([centers - hw - hh, centers + hw - hh, centers + hw + hh, centers - hw + hh], axis=1)
+
+
+def as_corners(corners) -> np.ndarray:
+    """Validate and return a (4, 2) float64 corner array."""
+    array = np.asarray(corners, dtype=np.float64)
+    if array.shape != (4, 2):
+        raise InputError(f'a grasp rectangle needs 4 corners of (x, y), got an array of shape {array.shape}')
+    if not np.all(np.isfinite(array)):
+        raise InputError('a grasp rectangle has a NaN or infinite corner')
+    return array
+
+
+def rectangle_params(corners) -> tuple[float, float, float, float, float]:
+    """(cx, cy, angle, width, height) from corners; labelled quadrilaterals are averaged over opposite edges."""
+    p = as_corners(corners)
+    cx, cy = p.mean(axis=0)
+    closing = (p[1] - p[0]) + (p[2] - p[3])  # both edges along the closing direction
+    angle = math.atan2(closing[1], closing[0])
+    width = 0.5 * (np.linalg.norm(p[1] - p[0]) + np.linalg.norm(p[2] - p[3]))
+    height = 0.5 * (np.linalg.norm(p[2] - p[1]) + np.linalg.norm(p[3] - p[0]))
+    return float(cx), float(cy), float(angle), float(width), float(height)
+
+
+def normalize_angle(angle: float) -> float:
+    """Map an angle to [-pi/2, pi/2), the canonical representative modulo pi."""
+    return (angle + math.pi / 2) % math.pi - math.pi / 2
+
+
+def angle_difference(a: float, b: float) -> float:
+    """Smallest difference between two grasp angles modulo pi, in [0, pi/2]."""
+    d = abs(a - b) % math.pi
+    return min(d, math.pi - d)
+
+
+def angles_equal(a: float, b: float, tolerance: float = 1e-9) -> bool:
+    """True when two grasp angles are the same modulo pi (a rectangle turned by 180 degrees is the same grasp)."""
+    return angle_difference(a, b) <= tolerance
+
+
+def rectangle_angle(corners) -> float:
+    return rectangle_params(corners)[2]
+
+
+def rectangle_iou(corners_a, corners_b) -> float:
+    """Exact intersection over union of two oriented rectangles (polygon clipping with shapely/GEOS)."""
+    a = shapely.Polygon(as_corners(corners_a))
+    b = shapely.Polygon(as_corners(corners_b))
+    if not a.is_valid:
+        a = a.buffer(0)
+    if not b.is_valid:
+        b = b.buffer(0)
+    union = a.union(b).area
+    if union <= 0.0:
+        return 0.0
+    return float(a.intersection(b).area / union)
+
+
+def rectangle_metric(pred_corners, gt_corners_list: Iterable, angle_deg: float = 30.0, iou: float = 0.25) -> bool:
+    """The paper's rectangle metric: some ground truth within angle_deg (modulo 180, inclusive) and IoU > iou."""
+    pred = as_corners(pred_corners)
+    pred_angle = rectangle_angle(pred)
+    for gt in gt_corners_list:
+        gt = as_corners(gt)
+        # compare in degrees rounded to 1e-9 so that exactly angle_deg counts as inside despite float noise
+        if round(math.degrees(angle_difference(pred_angle, rectangle_angle(gt))), 9) > angle_deg:
+            continue
+        if rectangle_iou(pred, gt) > iou:
+            return True
+    return False
+
+
+def point_metric(pred_corners, gt_corners_list: Iterable, max_distance_px: float) -> bool:
+    """The paper's point metric: the predicted centre lies within max_distance_px (inclusive) of a ground-truth centre."""
+    centre = as_corners(pred_corners).mean(axis=0)
+    for gt in gt_corners_list:
+        if float(np.linalg.norm(as_corners(gt).mean(axis=0) - centre)) <= max_distance_px:
+            return True
+    return False
+
+
+def rectangles_inside_image(corners: np.ndarray, width: int, height: int) -> np.ndarray:
+    """Boolean per rectangle of an (N, 4, 2) array: all corners inside [0, width-1] x [0, height-1]."""
+    c = np.asarray(corners, dtype=np.float64).reshape(-1, 4, 2)
+    return np.all((c[..., 0] >= 0) & (c[..., 0] <= width - 1) & (c[..., 1] >= 0) & (c[..., 1] <= height - 1), axis=1)
+
+
+def describe_rectangles(corners_list: Sequence, scores: Sequence[float] | None = None) -> list[dict]:
+    """JSON-friendly list of rectangles (the `rectangles` entries of `deepgrasp detect`)."""
+    out = []
+    for i, corners in enumerate(corners_list):
+        entry = GraspRectangle.from_corners(corners).to_dict()
+        entry['corners'] = as_corners(corners).tolist()
+        if scores is not None:
+            entry['score'] = float(scores[i])
+        out.append(entry)
+    return out
