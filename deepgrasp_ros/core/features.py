@@ -1,0 +1,422 @@
+"""The paper's raw per-rectangle features: 7 channels x 24 x 24 with validity masks (paper "System Details").
+
+One sampling model serves both paths, so that they see exactly the same image points:
+
+* A rectangle (centre c, angle theta, width w along the closing direction u = (cos theta, sin theta), plate length h
+  along v = (-sin theta, cos theta)) is sampled on a grid of nw x nh points, nw = round(w), spacing w / nw:
+  patch pixel (i, j) (row i along v, column j along u) is the image point
+  ``c + ((j + 0.5) * w / nw - w / 2) * u + ((i + 0.5) * h / nh - h / 2) * v``.
+  Columns therefore run along p1->p2 and the plates (p4->p1, p2->p3) are the patch's left and right edges.
+* The fast candidate path (`RotatedCanvas`) samples, once per angle, a canvas whose pixel (a, b) is the image point
+  ``origin + b * u + a * v``. An integer box (row r, column c, size h x w) of that canvas is exactly the rectangle
+  with corners ``p1 = origin + (c - 0.5) u + (r - 0.5) v``, p2 = p1 + w u, p3 = p2 + h v, p4 = p1 + h v, sampled as
+  above (spacing 1), so both paths evaluate the same points and the same arithmetic.
+* Sampling is bilinear (deliberate difference: the original scatters pixels forward with nearest neighbour in
+  training, leaving unmasked black holes, and uses `imrotate` nearest in detection; bilinear sampling is the same
+  for both and has no holes).
+* Surface normals are computed on the sampled (aligned) depth by central differences, so they are relative to the
+  plates as the paper says; each grid carries a one-pixel margin so that border pixels use central differences too.
+* Resizing into the 24 x 24 receptive field keeps the aspect ratio (the original `padImage` rule: the relatively
+  longer side becomes 24 px, the other ceil(scale * size), centred at round((24 - n) / 2), zero padding). The resize
+  is torch bicubic with antialias (Keys a = -0.75 in torch versus MATLAB's -0.5; antialias as MATLAB's imresize does
+  when shrinking), chosen over cv2.INTER_AREA because it is the closest match to the original `imresize`.
+
+Depth is kept in the original's convention: millimetres, negated so that larger = closer (as the dataset's z), made
+zero-mean over the valid pixels of the image after the original detection path's whole-image 4-sigma outlier removal
+(two passes) and hole filling. The mm scale matters: normals of (-dD/dcol, -dD/drow, 1) are only geometric when depth
+and pixel units are comparable (about 1.5 to 2 mm per pixel at Kinect range), and the learning helper's per-patch
+depth std floor (MINSTD = 10) is in mm. Masks: depth and normals share the resized valid-depth mask (> 0.75), Y U V
+the padding mask; colour is scaled Y / 255, U / 128, V / 128 as in the original.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from deepgrasp_ros.errors import InputError
+
+CHANNELS: tuple[str, ...] = ('depth', 'Y', 'U', 'V', 'nx', 'ny', 'nz')
+PATCH = 24
+MASK_THRESHOLD = 0.75        # MASK_RSZ_THRESH / MASK_THRESH of the original
+OUTLIER_STD_CUTOFF = 4.0     # removeOutliers.m stdCutoff
+OUTLIER_PASSES = 2
+COLOR_SCALE = (255.0, 128.0, 128.0)  # Y / 255, U / 128, V / 128 (getNewFeatFromRGBD.m)
+DEPTH_SCALE_MM = -1000.0     # metres -> mm, negated so that larger = closer (SIGN = -1 of the Kinect path)
+
+# planes of a PreparedFrame / sampled grid: depth (mm, height-like), Y, U, V (0..255 range), valid-depth (0/1)
+_SAMPLED_PLANES = 5
+_VALID = 4
+# planes handed to the resize: depth, Y, U, V, valid, nx, ny, nz
+_PATCH_PLANES = 8
+
+
+@dataclass
+class FeatureBatch:
+    """Raw features of N rectangles: values float32 (N, 7, 24, 24), mask bool (N, 7, 24, 24), True = valid input.
+
+    Before any dataset whitening (that is `core/preprocessing.py`); masked-out values are 0.
+    """
+
+    values: np.ndarray
+    mask: np.ndarray
+
+    def __post_init__(self):
+        if self.values.shape != self.mask.shape or self.values.shape[1:] != (len(CHANNELS), PATCH, PATCH):
+            raise InputError(f'FeatureBatch needs values and mask of shape (N, 7, 24, 24); got {self.values.shape} '
+                             f'and {self.mask.shape}')
+
+    def __len__(self) -> int:
+        return int(self.values.shape[0])
+
+    def take(self, indices) -> 'FeatureBatch':
+        """The rows at `indices` (an index array or boolean mask), as a new batch."""
+        return FeatureBatch(self.values[indices], self.mask[indices])
+
+    @staticmethod
+    def empty() -> 'FeatureBatch':
+        shape = (0, len(CHANNELS), PATCH, PATCH)
+        return FeatureBatch(np.zeros(shape, np.float32), np.zeros(shape, bool))
+
+    @staticmethod
+    def concatenate(batches: Sequence['FeatureBatch']) -> 'FeatureBatch':
+        batches = [b for b in batches if len(b)]
+        if not batches:
+            return FeatureBatch.empty()
+        return FeatureBatch(np.concatenate([b.values for b in batches]), np.concatenate([b.mask for b in batches]))
+
+
+@dataclass
+class PreparedFrame:
+    """An RGB-D frame made ready for sampling once per image.
+
+    planes: float32 (5, H, W): depth (mm, negated, zero-mean, outliers removed, holes filled), Y, U, V (unscaled
+    0..255 ranges), valid-depth indicator (1 = measured and not an outlier). valid_depth: the same as bool (H, W).
+    """
+
+    planes: np.ndarray
+    valid_depth: np.ndarray
+
+    @property
+    def height(self) -> int:
+        return int(self.planes.shape[1])
+
+    @property
+    def width(self) -> int:
+        return int(self.planes.shape[2])
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# frame preparation (once per image)
+
+
+def _remove_outliers(depth: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The original's 4-sigma outlier removal, twice, over the whole image; returns zero-mean depth and new mask."""
+    depth = depth.astype(np.float64)
+    valid = valid.copy()
+    for _ in range(OUTLIER_PASSES):
+        values = depth[valid]
+        if values.size < 2:
+            break
+        centred = depth - values.mean()
+        std = centred[valid].std(ddof=1)
+        valid &= np.abs(centred) <= OUTLIER_STD_CUTOFF * std
+        depth = centred
+    if valid.any():
+        depth = depth - depth[valid].mean()
+    return depth, valid
+
+
+def _fill_invalid(depth: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """Fill invalid depth smoothly from the surrounding valid depth.
+
+    Deliberate difference from the original's `smartInterpMaskedData` (Delaunay linear interpolation over every valid
+    pixel, then nearest): OpenCV's Navier-Stokes inpainting gives a comparable smooth fill in about 40 ms for a
+    640 x 480 frame, where a triangulation takes seconds with scattered sensor holes, and detection must be
+    interactive. Filled pixels stay masked out of the depth channel; the fill only keeps normals and the resize sane.
+    """
+    import cv2
+
+    invalid = ~valid
+    if not invalid.any():
+        return depth
+    source = np.where(valid, depth, 0.0).astype(np.float32)
+    filled = cv2.inpaint(source, invalid.astype(np.uint8), 3, cv2.INPAINT_NS)
+    return np.where(valid, depth, filled.astype(np.float64))
+
+
+def prepare_frame(color_rgb, depth_m) -> PreparedFrame:
+    """Colour (H, W, 3) RGB (uint8 or 0..255 float) and depth (H, W) metres (NaN or <= 0 invalid) -> PreparedFrame."""
+    from deepgrasp_ros.core.rgbd import rgb_to_yuv
+
+    color = np.asarray(color_rgb)
+    depth = np.asarray(depth_m, dtype=np.float64)
+    if color.ndim != 3 or color.shape[2] != 3:
+        raise InputError(f'colour image must be (H, W, 3) RGB; got shape {color.shape}')
+    if depth.ndim != 2:
+        raise InputError(f'depth image must be (H, W) in metres; got shape {depth.shape}')
+    if color.shape[:2] != depth.shape:
+        raise InputError(f'colour image is {color.shape[1]}x{color.shape[0]} but depth is {depth.shape[1]}x'
+                         f'{depth.shape[0]} (width x height); register the depth to the colour camera first')
+    valid = np.isfinite(depth) & (depth > 0)
+    if valid.sum() < 2:
+        raise InputError('depth image has no valid pixel (all NaN or <= 0): check the depth encoding and units')
+    height_mm = np.where(valid, depth * DEPTH_SCALE_MM, 0.0)
+    height_mm, valid = _remove_outliers(height_mm, valid)
+    height_mm = _fill_invalid(height_mm, valid)
+    yuv = rgb_to_yuv(color)
+    planes = np.empty((_SAMPLED_PLANES,) + depth.shape, np.float32)
+    planes[0] = height_mm
+    planes[1:4] = np.moveaxis(yuv, 2, 0)
+    planes[_VALID] = valid
+    return PreparedFrame(planes=planes, valid_depth=valid)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# sampling and the per-patch pipeline shared by both paths
+
+
+def sample_planes(frame: PreparedFrame, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
+    """Bilinear samples of the frame's planes at image points (x = column, y = row): (5,) + xs.shape float32.
+
+    Values are clamped at the image border; the valid-depth plane is 0 outside the image, so that depth there counts
+    as missing.
+    """
+    xs = np.asarray(xs, dtype=np.float64)
+    ys = np.asarray(ys, dtype=np.float64)
+    h, w = frame.height, frame.width
+    inside = (xs >= 0.0) & (xs <= w - 1) & (ys >= 0.0) & (ys <= h - 1)
+    xc = np.clip(xs, 0.0, w - 1)
+    yc = np.clip(ys, 0.0, h - 1)
+    x0 = np.minimum(np.floor(xc).astype(np.int64), max(w - 2, 0))
+    y0 = np.minimum(np.floor(yc).astype(np.int64), max(h - 2, 0))
+    fx = (xc - x0).astype(np.float32)
+    fy = (yc - y0).astype(np.float32)
+    x1 = np.minimum(x0 + 1, w - 1)
+    y1 = np.minimum(y0 + 1, h - 1)
+    flat = frame.planes.reshape(_SAMPLED_PLANES, -1)
+    i00, i01, i10, i11 = y0 * w + x0, y0 * w + x1, y1 * w + x0, y1 * w + x1
+    top = flat[:, i00] * (1 - fx) + flat[:, i01] * fx
+    bottom = flat[:, i10] * (1 - fx) + flat[:, i11] * fx
+    out = top * (1 - fy) + bottom * fy
+    out[_VALID] *= inside
+    return out.astype(np.float32, copy=False)
+
+
+def plate_aligned_normals(depth: np.ndarray, spacing_rows, spacing_cols) -> np.ndarray:
+    """Unit normals (-dD/dcol, -dD/drow, 1) of a (..., H + 2, W + 2) depth grid with a margin: (..., 3, H, W).
+
+    Central differences per image pixel (the grid spacing divides the differences); computed on the plate-aligned
+    grid, so nx runs across the plates and ny along them. Spacings broadcast against the leading dimensions.
+    """
+    sr = np.asarray(spacing_rows, dtype=np.float32)[..., None, None]
+    sc = np.asarray(spacing_cols, dtype=np.float32)[..., None, None]
+    gx = (depth[..., 1:-1, 2:] - depth[..., 1:-1, :-2]) * (np.float32(0.5) / sc)
+    gy = (depth[..., 2:, 1:-1] - depth[..., :-2, 1:-1]) * (np.float32(0.5) / sr)
+    norm = np.sqrt(gx * gx + gy * gy + np.float32(1.0))
+    return np.stack([-gx / norm, -gy / norm, np.float32(1.0) / norm], axis=-3)
+
+
+def fitted_size(rows: int, cols: int) -> tuple[int, int]:
+    """The padImage rule: the relatively longer side becomes 24, the other ceil(24 * side / longer)."""
+    if rows > cols:  # rRatio < cRatio
+        return PATCH, max(1, min(PATCH, -(-cols * PATCH // rows)))
+    return max(1, min(PATCH, -(-rows * PATCH // cols))), PATCH
+
+
+def _pad_start(n: int) -> int:
+    """0-based start of an n-long image centred in 24 (MATLAB round((24 - n) / 2), half away from zero)."""
+    return int(math.floor((PATCH - n) / 2.0 + 0.5))
+
+
+def patches_to_features(patches: np.ndarray) -> FeatureBatch:
+    """(N, 8, nh, nw) aligned patches of one size (depth, Y, U, V, valid, nx, ny, nz) -> FeatureBatch.
+
+    Resizes keeping the aspect ratio (bicubic, antialiased), pads centred with zeros and applies the masks.
+    """
+    import torch
+    import torch.nn.functional as F
+
+    n, _, nh, nw = patches.shape
+    rh, rw = fitted_size(nh, nw)
+    tensor = torch.from_numpy(np.ascontiguousarray(patches, dtype=np.float32))
+    if (rh, rw) != (nh, nw):
+        tensor = F.interpolate(tensor, size=(rh, rw), mode='bicubic', align_corners=False, antialias=True)
+    resized = tensor.numpy()
+    r0, c0 = _pad_start(rh), _pad_start(rw)
+    values = np.zeros((n, len(CHANNELS), PATCH, PATCH), np.float32)
+    mask = np.zeros((n, len(CHANNELS), PATCH, PATCH), bool)
+    window = (slice(None), slice(None), slice(r0, r0 + rh), slice(c0, c0 + rw))
+    depth_valid = resized[:, _VALID] > MASK_THRESHOLD
+    mask[window[0], 0, window[2], window[3]] = depth_valid
+    mask[window[0], 4:7, window[2], window[3]] = depth_valid[:, None]
+    mask[window[0], 1:4, window[2], window[3]] = True
+    values[window[0], 0, window[2], window[3]] = resized[:, 0] * depth_valid
+    for k, scale in enumerate(COLOR_SCALE):
+        values[window[0], 1 + k, window[2], window[3]] = resized[:, 1 + k] / np.float32(scale)
+    values[window[0], 4:7, window[2], window[3]] = resized[:, 5:8] * depth_valid[:, None]
+    return FeatureBatch(values, mask)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# reference path: any rectangles
+
+
+def _round_half_away(x: np.ndarray) -> np.ndarray:
+    return np.floor(np.abs(x) + 0.5) * np.sign(x)
+
+
+def _rectangle_geometry(corners: np.ndarray):
+    """Centres (N, 2), u (N, 2), v (N, 2), widths, heights from (N, 4, 2) corners (rectangles.py convention)."""
+    p = corners
+    centres = p.mean(axis=1)
+    closing = (p[:, 1] - p[:, 0]) + (p[:, 2] - p[:, 3])
+    angles = np.arctan2(closing[:, 1], closing[:, 0])
+    widths = 0.5 * (np.linalg.norm(p[:, 1] - p[:, 0], axis=1) + np.linalg.norm(p[:, 2] - p[:, 3], axis=1))
+    heights = 0.5 * (np.linalg.norm(p[:, 2] - p[:, 1], axis=1) + np.linalg.norm(p[:, 3] - p[:, 0], axis=1))
+    u = np.stack([np.cos(angles), np.sin(angles)], axis=1)
+    v = np.stack([-np.sin(angles), np.cos(angles)], axis=1)
+    return centres, u, v, widths, heights
+
+
+def _check_corners(corners) -> np.ndarray:
+    array = np.asarray(corners, dtype=np.float64)
+    if array.ndim == 2 and array.shape == (4, 2):
+        array = array[None]
+    if array.ndim != 3 or array.shape[1:] != (4, 2):
+        raise InputError(f'rectangles must be an (N, 4, 2) array of (x, y) corners; got shape {array.shape}')
+    if not np.all(np.isfinite(array)):
+        raise InputError('a rectangle has a NaN or infinite corner; drop it before extracting features')
+    return array
+
+
+def _aligned_patches(frame: PreparedFrame, centres, u, v, widths, heights, nh: int, nw: int) -> np.ndarray:
+    """Sample M rectangles that share the grid size nh x nw: (M, 8, nh, nw) with plate-aligned normals."""
+    sw = widths / nw
+    sh = heights / nh
+    cols = (np.arange(-1, nw + 1) + 0.5)[None, :] * sw[:, None] - 0.5 * widths[:, None]   # (M, nw + 2)
+    rows = (np.arange(-1, nh + 1) + 0.5)[None, :] * sh[:, None] - 0.5 * heights[:, None]  # (M, nh + 2)
+    xs = centres[:, 0, None, None] + cols[:, None, :] * u[:, 0, None, None] + rows[:, :, None] * v[:, 0, None, None]
+    ys = centres[:, 1, None, None] + cols[:, None, :] * u[:, 1, None, None] + rows[:, :, None] * v[:, 1, None, None]
+    grid = np.moveaxis(sample_planes(frame, xs, ys), 0, 1)  # (M, 5, nh + 2, nw + 2)
+    patches = np.empty((len(centres), _PATCH_PLANES, nh, nw), np.float32)
+    patches[:, :_SAMPLED_PLANES] = grid[:, :, 1:-1, 1:-1]
+    patches[:, 5:8] = plate_aligned_normals(grid[:, 0], sh, sw)
+    return patches
+
+
+def extract_features(frame: PreparedFrame, corners, per_rectangle: bool = False) -> FeatureBatch:
+    """Features of arbitrary rectangles (N, 4, 2) in the rectangles.py corner order: the reference path.
+
+    Training uses it; the detector's fast path (`RotatedCanvas`) gives the same features to 1e-5. Rectangles that
+    share a sampling grid size are processed together (vectorised); `per_rectangle=True` runs them one at a time
+    (the plain path that `deepgrasp bench` times as "naive"), with identical results.
+    """
+    corners = _check_corners(corners)
+    n = len(corners)
+    if n == 0:
+        return FeatureBatch.empty()
+    centres, u, v, widths, heights = _rectangle_geometry(corners)
+    if np.any(widths < 0.5) or np.any(heights < 0.5):
+        bad = int(np.flatnonzero((widths < 0.5) | (heights < 0.5))[0])
+        raise InputError(f'rectangle {bad} is degenerate ({widths[bad]:.2f} x {heights[bad]:.2f} px); '
+                         f'each side must be at least 1 px')
+    nws = np.maximum(1, _round_half_away(widths)).astype(np.int64)
+    nhs = np.maximum(1, _round_half_away(heights)).astype(np.int64)
+    values = np.zeros((n, len(CHANNELS), PATCH, PATCH), np.float32)
+    mask = np.zeros((n, len(CHANNELS), PATCH, PATCH), bool)
+    if per_rectangle:
+        groups = [np.array([i]) for i in range(n)]
+    else:
+        keys = nhs * 100003 + nws
+        groups = [np.flatnonzero(keys == key) for key in np.unique(keys)]
+    for idx in groups:
+        nh, nw = int(nhs[idx[0]]), int(nws[idx[0]])
+        patches = _aligned_patches(frame, centres[idx], u[idx], v[idx], widths[idx], heights[idx], nh, nw)
+        batch = patches_to_features(patches)
+        values[idx] = batch.values
+        mask[idx] = batch.mask
+    return FeatureBatch(values, mask)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# fast path: one rotated canvas per angle, integer boxes sliced out of it
+
+
+class RotatedCanvas:
+    """The frame resampled once on a grid aligned with angle theta, covering an image region (the object crop).
+
+    Canvas pixel (a, b) is the image point origin + b * u + a * v. `planes` (8, Hc, Wc): depth, Y, U, V, valid, nx,
+    ny, nz, the normals computed on the rotated depth (so relative to the plates of every box). The canvas keeps a
+    one-pixel margin: boxes must satisfy 1 <= row, row + h <= Hc - 1 (and likewise for columns).
+    """
+
+    def __init__(self, frame: PreparedFrame, angle: float, region: tuple[float, float, float, float],
+                 extra_planes: dict[str, np.ndarray] | None = None):
+        """region = (x_min, y_min, x_max, y_max) in image pixels; extra_planes: (H, W) images to resample alike."""
+        self.angle = float(angle)
+        self.u = np.array([math.cos(angle), math.sin(angle)])
+        self.v = np.array([-math.sin(angle), math.cos(angle)])
+        x0, y0, x1, y1 = region
+        corners = np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], dtype=np.float64)
+        b = corners @ self.u
+        a = corners @ self.v
+        # one pixel of margin on every side, for the central differences of the normals
+        b_min, a_min = math.floor(b.min()) - 1.0, math.floor(a.min()) - 1.0
+        self.width = int(math.ceil(b.max()) - b_min) + 2
+        self.height = int(math.ceil(a.max()) - a_min) + 2
+        self.origin = b_min * self.u + a_min * self.v
+        bb, aa = np.meshgrid(np.arange(self.width, dtype=np.float64), np.arange(self.height, dtype=np.float64))
+        xs = self.origin[0] + bb * self.u[0] + aa * self.v[0]
+        ys = self.origin[1] + bb * self.u[1] + aa * self.v[1]
+        self.image_x, self.image_y = xs, ys
+        grid = sample_planes(frame, xs, ys)
+        planes = np.zeros((_PATCH_PLANES, self.height, self.width), np.float32)
+        planes[:_SAMPLED_PLANES] = grid
+        planes[5:8, 1:-1, 1:-1] = plate_aligned_normals(grid[0], np.float32(1.0), np.float32(1.0))
+        self.planes = planes
+        self.extra = {}
+        for name, image in (extra_planes or {}).items():
+            self.extra[name] = _sample_image_bilinear(np.asarray(image, dtype=np.float32), xs, ys)
+
+    def box_corners(self, rows: np.ndarray, cols: np.ndarray, h: int, w: int) -> np.ndarray:
+        """Image corners (N, 4, 2) [p1, p2, p3, p4] of boxes at canvas (rows, cols) of size h x w."""
+        rows = np.asarray(rows, dtype=np.float64)
+        cols = np.asarray(cols, dtype=np.float64)
+        p1 = self.origin + (cols - 0.5)[:, None] * self.u + (rows - 0.5)[:, None] * self.v
+        p2 = p1 + w * self.u
+        p3 = p2 + h * self.v
+        p4 = p1 + h * self.v
+        return np.stack([p1, p2, p3, p4], axis=1)
+
+    def box_patches(self, rows: np.ndarray, cols: np.ndarray, h: int, w: int) -> np.ndarray:
+        """(N, 8, h, w) aligned patches of boxes of one size, sliced from the canvas."""
+        from numpy.lib.stride_tricks import sliding_window_view
+
+        windows = sliding_window_view(self.planes, (h, w), axis=(1, 2))  # (8, Hc - h + 1, Wc - w + 1, h, w)
+        return np.ascontiguousarray(np.moveaxis(windows[:, rows, cols], 0, 1))
+
+    def box_features(self, rows: np.ndarray, cols: np.ndarray, h: int, w: int) -> FeatureBatch:
+        """Features of boxes of one size; equal to extract_features(frame, box_corners(...)) to 1e-5."""
+        if len(rows) == 0:
+            return FeatureBatch.empty()
+        return patches_to_features(self.box_patches(np.asarray(rows), np.asarray(cols), h, w))
+
+
+def _sample_image_bilinear(image: np.ndarray, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
+    """Bilinear samples of one (H, W) image, 0 outside it (used for the object mask on a canvas)."""
+    h, w = image.shape
+    inside = (xs >= 0.0) & (xs <= w - 1) & (ys >= 0.0) & (ys <= h - 1)
+    xc = np.clip(xs, 0.0, w - 1)
+    yc = np.clip(ys, 0.0, h - 1)
+    x0 = np.minimum(np.floor(xc).astype(np.int64), max(w - 2, 0))
+    y0 = np.minimum(np.floor(yc).astype(np.int64), max(h - 2, 0))
+    fx = xc - x0
+    fy = yc - y0
+    x1 = np.minimum(x0 + 1, w - 1)
+    y1 = np.minimum(y0 + 1, h - 1)
+    out = ((image[y0, x0] * (1 - fx) + image[y0, x1] * fx) * (1 - fy)
+           + (image[y1, x0] * (1 - fx) + image[y1, x1] * fx) * fy)
+    return (out * inside).astype(np.float32)
