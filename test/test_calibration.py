@@ -185,3 +185,10 @@ def test_quaternion_round_trip_and_extrinsic_config_form():
         extrinsic_from_dict({'translation': [0, 0, 0]}, source='camera.yaml')
     with pytest.raises(InputError, match='length zero'):
         extrinsic_from_dict({'translation': [0, 0, 0], 'rotation_xyzw': [0, 0, 0, 0]})
+
+
+def test_row_major_matrix_config_form_is_accepted():
+    transform = known_base_T_camera()
+    np.testing.assert_allclose(extrinsic_from_dict(transform.tolist()), transform)
+    with pytest.raises(InputError, match='robots.yaml: the last row'):
+        extrinsic_from_dict(np.zeros((4, 4)).tolist(), source='robots.yaml')

@@ -44,9 +44,10 @@ def run(args) -> int:
     for index, residual in enumerate(result.residuals_m, start=1):
         print(f'  pair {index:3d}: {residual * 1000.0:8.2f}')
     print(f'rms {result.rms_m * 1000.0:.2f} mm, max {result.max_m * 1000.0:.2f} mm')
-    print('config form (camera_to_base extrinsic):')
-    print(f'  translation: [{t[0]:.6f}, {t[1]:.6f}, {t[2]:.6f}]')
-    print(f'  rotation_xyzw: [{q[0]:.6f}, {q[1]:.6f}, {q[2]:.6f}, {q[3]:.6f}]')
+    print('config form (the base_T_camera of a profile in config/robots.yaml, row-major):')
+    print('  base_T_camera:')
+    for row in result.transform:
+        print('    - [' + ', '.join(f'{value:.6f}' for value in row) + ']')
     if args.json:
         payload = dict(result.to_dict(), pairs_file=str(args.pairs))
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)

@@ -121,12 +121,15 @@ def rotation_about_axis(axis, angle: float) -> np.ndarray:
     return np.eye(3) + math.sin(angle) * k + (1.0 - math.cos(angle)) * (k @ k)
 
 
-def extrinsic_from_dict(data: Mapping, source: str = 'extrinsic') -> np.ndarray:
-    """4x4 transform from config: either {'matrix': 4x4} or {'translation': [x, y, z], 'rotation_xyzw': [x, y, z, w]}.
+def extrinsic_from_dict(data, source: str = 'extrinsic') -> np.ndarray:
+    """4x4 transform from config: a row-major 4x4 list (the `base_T_camera` of config/robots.yaml), {'matrix': 4x4},
+    or {'translation': [x, y, z], 'rotation_xyzw': [x, y, z, w]}.
 
-    This is the format `deepgrasp calibrate` prints, so its output can be pasted into a config file.
+    `deepgrasp calibrate` prints both forms, so its output can be pasted into a config file.
     `source` names the file or key in error messages.
     """
+    if isinstance(data, (list, tuple, np.ndarray)):
+        data = {'matrix': data}
     if not isinstance(data, Mapping):
         raise InputError(f'{source}: expected a mapping with translation/rotation_xyzw or matrix, got {type(data).__name__}')
     if 'matrix' in data:
