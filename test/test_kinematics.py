@@ -94,3 +94,25 @@ def test_ik_acceptance_200_poses(name):
     assert report['max_position_error_mm'] < 1.0
     assert report['max_rotation_error_deg'] < 1.0
     assert report['limit_violations'] == 0
+
+
+def test_robot_profiles_match_the_paper_settings():
+    from deepgrasp_ros.core.robot_profiles import PROFILE_NAMES, load_robot_profile
+    widths = {name: (load_robot_profile(name).open_width_m, load_robot_profile(name).closed_width_m)
+              for name in PROFILE_NAMES}
+    assert widths == {'baxter_wide': (0.08, 0.04), 'baxter_thin': (0.04, 0.0), 'pr2': (0.08, 0.0)}
+    for name in PROFILE_NAMES:
+        profile = load_robot_profile(name)
+        assert profile.detection_profile == name
+        assert profile.sequence.pre_grasp_distance_m == 0.10 and profile.sequence.advance_m == 0.14
+        rotation = profile.base_T_camera[:3, :3]
+        np.testing.assert_allclose(rotation.T @ rotation, np.eye(3), atol=1e-9)
+        assert profile.base_T_camera[:3, 2][2] < -0.5  # the Kinect looks down at the table
+        load_robot(profile.robot)
+    assert load_robot_profile('baxter_wide').visual_servoing and not load_robot_profile('pr2').visual_servoing
+
+
+def test_unknown_profile_is_named():
+    from deepgrasp_ros.core.robot_profiles import load_robot_profile
+    with pytest.raises(InputError, match='baxter_wide'):
+        load_robot_profile('baxter')
