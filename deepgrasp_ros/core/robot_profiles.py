@@ -34,6 +34,10 @@ class HandCamera:
     def cy(self) -> float:
         return (self.height - 1) / 2.0
 
+    def intrinsics(self):
+        from deepgrasp_ros.core.rgbd import CameraIntrinsics
+        return CameraIntrinsics(self.fx, self.fy, self.cx, self.cy, self.width, self.height)
+
 
 @dataclass(frozen=True)
 class SequenceSettings:

@@ -1,0 +1,176 @@
+"""Hand-camera visual servoing at the pre-grasp, as on the paper's Baxter ("Robotic Experiments").
+
+The paper: Baxter's compliant arm missed poses by up to 2 cm, so at the pre-grasp the hand camera (320x200) image
+was colour-segmented into object and background and the object's lateral image position drove the end effector to
+centre the object. Here:
+
+* colour segmentation: each pixel goes to the object or the table by its nearest reference colour (the object's
+  mean colour in the Kinect image and the table's), or, without an object colour, by its distance from the table
+  colour;
+* the reference: where the object should appear if the arm were exactly at the planned pre-grasp, i.e. the centroid
+  of the Kinect's object points projected into the hand camera at that pose. Deliberate difference from the paper's
+  "centre the object": the grasp point need not be the object's centre (a handle, a rim), and centring the object
+  would move the gripper off the detected grasp. Without a prediction the image centre is used (the paper's rule);
+* the correction: pixel error times depth over focal length, a proportional step (gain < 1) along the hand
+  camera's x and y (both perpendicular to the approach), repeated until the error is under tolerance.
+
+It stops with a reason: 'centred', 'object_lost' (too few object pixels: the object left the view),
+'max_iterations', or 'move_failed' (the arm could not make the correction).
+
+Hand camera frame: optical z = the approach, x = the closing direction, y = the plate direction (right-handed),
+`back_offset_m` behind the tool frame origin on the approach axis.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from deepgrasp_ros.errors import InputError
+
+TABLE_RGB = (235.0, 235.0, 235.0)
+
+
+@dataclass(frozen=True)
+class ServoSettings:
+    gain: float = 0.8
+    tolerance_px: float = 1.5
+    max_iterations: int = 12
+    min_object_pixels: int = 40
+    max_step_m: float = 0.03
+    colour_threshold: float = 45.0   # RGB distance from the table colour when no object colour is known
+
+
+@dataclass
+class Observation:
+    """The object as seen in one hand-camera image."""
+
+    visible: bool
+    pixels: int
+    centroid_px: np.ndarray | None
+    touches_border: bool
+    mask: np.ndarray
+
+
+@dataclass
+class ServoResult:
+    converged: bool
+    reason: str
+    iterations: int
+    error_px: float
+    error_m: float
+    corrections_m: list = field(default_factory=list)
+
+    @property
+    def total_correction_m(self) -> np.ndarray:
+        return np.sum(self.corrections_m, axis=0) if self.corrections_m else np.zeros(3)
+
+
+def hand_camera_pose(tool_position, tool_rotation, robot: str, back_offset_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Hand camera optical frame (position, rotation) from a tool pose (same parent frame)."""
+    from deepgrasp_ros.core.gripper_frames import grasp_rotation_from_tool
+    grasp = grasp_rotation_from_tool(tool_rotation, robot)      # columns approach, closing, plate
+    rotation = np.column_stack([grasp[:, 1], grasp[:, 2], grasp[:, 0]])  # optical x, y, z
+    position = np.asarray(tool_position, dtype=float) - back_offset_m * grasp[:, 0]
+    return position, rotation
+
+
+def segment_object(image_rgb: np.ndarray, object_rgb=None, table_rgb=TABLE_RGB,
+                   threshold: float = ServoSettings.colour_threshold) -> np.ndarray:
+    """Boolean object mask of a hand-camera image by colour (nearest reference colour, or far from the table)."""
+    image = np.asarray(image_rgb)
+    if image.ndim != 3 or image.shape[2] != 3:
+        raise InputError(f'hand camera image must be (H, W, 3) RGB, got shape {image.shape}')
+    pixels = image.astype(np.float32)
+    table_distance = np.linalg.norm(pixels - np.asarray(table_rgb, dtype=np.float32), axis=2)
+    if object_rgb is None:
+        mask = table_distance > threshold
+    else:
+        object_distance = np.linalg.norm(pixels - np.asarray(object_rgb, dtype=np.float32), axis=2)
+        mask = (object_distance < table_distance) & (table_distance > 0.5 * threshold)
+    # drop speckle: the object is one blob; keep the largest connected component
+    import cv2
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+    if count <= 1:
+        return np.zeros(mask.shape, dtype=bool)
+    largest = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    return labels == largest
+
+
+def observe(image_rgb: np.ndarray, object_rgb=None, table_rgb=TABLE_RGB,
+            settings: ServoSettings = ServoSettings()) -> Observation:
+    mask = segment_object(image_rgb, object_rgb, table_rgb, settings.colour_threshold)
+    count = int(mask.sum())
+    if count < settings.min_object_pixels:
+        return Observation(False, count, None, False, mask)
+    rows, cols = np.nonzero(mask)
+    touches = bool(rows.min() == 0 or cols.min() == 0 or rows.max() == mask.shape[0] - 1
+                   or cols.max() == mask.shape[1] - 1)
+    return Observation(True, count, np.array([cols.mean(), rows.mean()]), touches, mask)
+
+
+def predicted_centroid(points_camera: np.ndarray, intrinsics, dilate_px: int = 3) -> np.ndarray | None:
+    """Where the object's centroid should appear: its points (hand camera frame) projected, rasterised into a
+    silhouette (so the centroid is area-weighted like the observed mask's, not point-density weighted)."""
+    import cv2
+    from deepgrasp_ros.core.rgbd import project
+    points = np.asarray(points_camera, dtype=float).reshape(-1, 3)
+    points = points[np.all(np.isfinite(points), axis=1) & (points[:, 2] > 1e-3)]
+    if len(points) == 0:
+        return None
+    uv = np.rint(project(points, intrinsics)).astype(int)
+    inside = (uv[:, 0] >= 0) & (uv[:, 0] < intrinsics.width) & (uv[:, 1] >= 0) & (uv[:, 1] < intrinsics.height)
+    if not inside.any():
+        return None
+    silhouette = np.zeros((intrinsics.height, intrinsics.width), dtype=np.uint8)
+    silhouette[uv[inside, 1], uv[inside, 0]] = 1
+    if dilate_px > 0:
+        kernel = np.ones((2 * dilate_px + 1, 2 * dilate_px + 1), np.uint8)
+        silhouette = cv2.erode(cv2.dilate(silhouette, kernel), kernel)  # close the gaps between projected points
+    rows, cols = np.nonzero(silhouette)
+    return np.array([cols.mean(), rows.mean()])
+
+
+def lateral_correction(observed_px, target_px, distance_m: float, intrinsics) -> np.ndarray:
+    """Camera-frame translation (x, y, 0) in metres that moves the observed pixel onto the target pixel."""
+    du = float(observed_px[0] - target_px[0])
+    dv = float(observed_px[1] - target_px[1])
+    return np.array([du * distance_m / intrinsics.fx, dv * distance_m / intrinsics.fy, 0.0])
+
+
+def servo(capture: Callable[[], np.ndarray], move: Callable[[np.ndarray], bool], intrinsics, distance_m: float,
+          target_px=None, object_rgb=None, table_rgb=TABLE_RGB,
+          settings: ServoSettings = ServoSettings()) -> ServoResult:
+    """The servo loop. `capture()` returns the current hand image (RGB); `move(delta)` moves the tool by `delta`
+    (hand-camera frame, metres, perpendicular to the approach) and returns False if it could not.
+
+    distance_m: depth of the object surface in the hand camera (back offset + pre-grasp distance).
+    """
+    if not (math.isfinite(distance_m) and distance_m > 0):
+        raise InputError(f'servo distance must be a positive number of metres, got {distance_m}')
+    target = np.array([intrinsics.cx, intrinsics.cy]) if target_px is None else np.asarray(target_px, dtype=float)
+    corrections = []
+    error_px = float('nan')
+    for iteration in range(settings.max_iterations + 1):
+        seen = observe(capture(), object_rgb, table_rgb, settings)
+        if not seen.visible:
+            return ServoResult(False, f'object_lost: only {seen.pixels} object pixels in the hand camera '
+                               f'(the object left the view)', iteration, error_px, float('nan'), corrections)
+        error_px = float(np.linalg.norm(seen.centroid_px - target))
+        error_m = error_px * distance_m / intrinsics.fx
+        if error_px <= settings.tolerance_px:
+            return ServoResult(True, 'centred', iteration, error_px, error_m, corrections)
+        if iteration == settings.max_iterations:
+            break
+        delta = settings.gain * lateral_correction(seen.centroid_px, target, distance_m, intrinsics)
+        size = float(np.linalg.norm(delta))
+        if size > settings.max_step_m:
+            delta *= settings.max_step_m / size
+        if not move(delta):
+            return ServoResult(False, 'move_failed: the arm could not make the lateral correction', iteration,
+                               error_px, error_m, corrections)
+        corrections.append(delta)
+    return ServoResult(False, f'max_iterations: still {error_px:.1f} px off after {settings.max_iterations} steps',
+                       settings.max_iterations, error_px, error_px * distance_m / intrinsics.fx, corrections)

@@ -1,0 +1,122 @@
+"""Hand-camera visual servoing on an analytic scene (a coloured box on a white table seen from above).
+
+The simulator-based measurement (pybullet hand camera) is in test_robot_sim / the demo; here the loop itself is
+checked: from a 2 cm lateral arm error it centres the object to under 5 mm, and it stops with a reason when the
+object leaves the view.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from deepgrasp_ros.core.robot_profiles import HandCamera
+from deepgrasp_ros.core.servoing import (ServoSettings, hand_camera_pose, observe, predicted_centroid,
+                                         segment_object, servo)
+from deepgrasp_ros.errors import InputError
+
+CAMERA = HandCamera()
+INTRINSICS = CAMERA.intrinsics()
+BOX_HALF = np.array([0.03, 0.015])   # 6 x 3 cm top face
+BOX_TOP = 0.04
+OBJECT_RGB = np.array([200, 40, 30], dtype=np.uint8)
+
+
+def render(camera_position, camera_rotation, box_centre=(0.0, 0.0), box_angle=0.3):
+    """Colour image of the box top (at z = BOX_TOP) and the table (z = 0) from a camera looking down."""
+    u, v = np.meshgrid(np.arange(INTRINSICS.width), np.arange(INTRINSICS.height))
+    rays = np.stack([(u - INTRINSICS.cx) / INTRINSICS.fx, (v - INTRINSICS.cy) / INTRINSICS.fy,
+                     np.ones_like(u, dtype=float)], axis=-1) @ camera_rotation.T
+    t = (BOX_TOP - camera_position[2]) / rays[..., 2]
+    hit = camera_position[:2] + t[..., None] * rays[..., :2] - np.asarray(box_centre)
+    c, s = np.cos(box_angle), np.sin(box_angle)
+    local = np.stack([c * hit[..., 0] + s * hit[..., 1], -s * hit[..., 0] + c * hit[..., 1]], axis=-1)
+    inside = np.all(np.abs(local) <= BOX_HALF, axis=-1)
+    image = np.full(u.shape + (3,), 235, dtype=np.uint8)
+    image[inside] = OBJECT_RGB
+    return image
+
+
+def box_points(box_centre=(0.0, 0.0), box_angle=0.3, n=40):
+    a, b = np.meshgrid(np.linspace(-1, 1, n), np.linspace(-1, 1, n))
+    local = np.stack([a.ravel() * BOX_HALF[0], b.ravel() * BOX_HALF[1]], axis=1)
+    c, s = np.cos(box_angle), np.sin(box_angle)
+    world = local @ np.array([[c, s], [-s, c]]) + np.asarray(box_centre)
+    return np.column_stack([world, np.full(len(world), BOX_TOP)])
+
+
+# Baxter tool pointing straight down, pre-grasp 10 cm above the box top
+TOOL_ROTATION = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])
+PLANNED_TOOL = np.array([0.01, 0.005, BOX_TOP + 0.10])
+
+
+def run_loop(arm_error, settings=ServoSettings(), box_centre=(0.0, 0.0)):
+    planned_cam_p, cam_r = hand_camera_pose(PLANNED_TOOL, TOOL_ROTATION, 'baxter', CAMERA.back_offset_m)
+    points_cam = (box_points() - planned_cam_p) @ cam_r
+    target = predicted_centroid(points_cam, INTRINSICS)
+    state = {'tool': PLANNED_TOOL + np.asarray(arm_error, dtype=float)}
+
+    def capture():
+        cam_p, _ = hand_camera_pose(state['tool'], TOOL_ROTATION, 'baxter', CAMERA.back_offset_m)
+        return render(cam_p, cam_r, box_centre)
+
+    def move(delta_camera):
+        state['tool'] = state['tool'] + cam_r @ delta_camera
+        return True
+
+    result = servo(capture, move, INTRINSICS, CAMERA.back_offset_m + 0.10, target, OBJECT_RGB, settings=settings)
+    return result, state['tool']
+
+
+def test_hand_camera_looks_along_the_approach():
+    position, rotation = hand_camera_pose(PLANNED_TOOL, TOOL_ROTATION, 'baxter', 0.12)
+    np.testing.assert_allclose(rotation[:, 2], [0, 0, -1])           # optical axis = approach (down)
+    np.testing.assert_allclose(position, PLANNED_TOOL + [0, 0, 0.12])
+    np.testing.assert_allclose(np.linalg.det(rotation), 1.0)
+
+
+@pytest.mark.parametrize('arm_error', [[0.02, 0.0, 0.0], [0.0, -0.02, 0.0], [-0.014, 0.014, 0.0]])
+def test_servo_removes_a_2cm_lateral_error(arm_error):
+    result, tool = run_loop(arm_error)
+    assert result.converged, result.reason
+    assert result.reason == 'centred'
+    lateral_error = np.linalg.norm((tool - PLANNED_TOOL)[:2])
+    assert lateral_error < 0.005
+    assert result.iterations >= 1
+
+
+def test_servo_without_error_does_not_move():
+    result, tool = run_loop([0.0, 0.0, 0.0])
+    assert result.converged and result.iterations == 0
+    np.testing.assert_allclose(tool, PLANNED_TOOL)
+
+
+def test_servo_stops_when_object_leaves_view():
+    # the arm is 30 cm off: the object is outside the hand camera's field of view
+    result, _ = run_loop([0.30, 0.0, 0.0])
+    assert not result.converged
+    assert result.reason.startswith('object_lost')
+    assert 'left the view' in result.reason
+
+
+def test_servo_reports_failed_move():
+    planned_cam_p, cam_r = hand_camera_pose(PLANNED_TOOL + [0.02, 0, 0], TOOL_ROTATION, 'baxter', 0.12)
+    image = render(planned_cam_p, cam_r)
+    result = servo(lambda: image, lambda delta: False, INTRINSICS, 0.22, None, OBJECT_RGB)
+    assert result.reason.startswith('move_failed')
+
+
+def test_segmentation_by_colour_finds_the_object_only():
+    cam_p, cam_r = hand_camera_pose(PLANNED_TOOL, TOOL_ROTATION, 'baxter', 0.12)
+    image = render(cam_p, cam_r)
+    truth = np.all(image == OBJECT_RGB, axis=2)
+    noisy = np.clip(image.astype(int) + np.random.default_rng(0).normal(0, 8, image.shape), 0, 255).astype(np.uint8)
+    mask = segment_object(noisy, OBJECT_RGB)
+    assert (mask & truth).sum() / (mask | truth).sum() > 0.95
+    assert observe(noisy, None).visible  # table-distance rule without the object colour
+
+
+def test_bad_inputs():
+    with pytest.raises(InputError, match='RGB'):
+        segment_object(np.zeros((10, 10)))
+    with pytest.raises(InputError, match='distance'):
+        servo(lambda: np.zeros((10, 10, 3), np.uint8), lambda d: True, INTRINSICS, float('nan'))
