@@ -52,8 +52,10 @@ baxter_wide: &baxter_profile
     height: 200
     fx: 200.0
     fy: 200.0
-    # camera optical frame relative to the tool frame: looking along the approach, mounted behind the fingertips
-    back_offset_m: 0.12
+    # optical frame: looking along the approach, 2 cm behind the fingertips and 4.5 cm beside them along the
+    # plate direction (out of the fingers' way, like Baxter's cuff camera beside its gripper)
+    back_offset_m: 0.02
+    side_offset_m: 0.045
   base_T_camera:                      # Kinect on Baxter's head looking down at the table in front of the left arm
     - [0.3162, -0.8018, 0.5071, 0.10]
     - [-0.9487, -0.2673, 0.1690, 0.05]
@@ -107,7 +109,8 @@ pr2:
     height: 200
     fx: 200.0
     fy: 200.0
-    back_offset_m: 0.12
+    back_offset_m: 0.02
+    side_offset_m: 0.045
   base_T_camera:                      # PR2 head Kinect (base_footprint frame) looking down at the table
     - [0.3714, -0.7279, 0.5764, 0.10]
     - [-0.9285, -0.2911, 0.2306, 0.0]

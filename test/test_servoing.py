@@ -50,13 +50,15 @@ PLANNED_TOOL = np.array([0.01, 0.005, BOX_TOP + 0.10])
 
 
 def run_loop(arm_error, settings=ServoSettings(), box_centre=(0.0, 0.0)):
-    planned_cam_p, cam_r = hand_camera_pose(PLANNED_TOOL, TOOL_ROTATION, 'baxter', CAMERA.back_offset_m)
+    planned_cam_p, cam_r = hand_camera_pose(PLANNED_TOOL, TOOL_ROTATION, 'baxter', CAMERA.back_offset_m,
+                                            CAMERA.side_offset_m)
     points_cam = (box_points() - planned_cam_p) @ cam_r
     target = predicted_centroid(points_cam, INTRINSICS)
     state = {'tool': PLANNED_TOOL + np.asarray(arm_error, dtype=float)}
 
     def capture():
-        cam_p, _ = hand_camera_pose(state['tool'], TOOL_ROTATION, 'baxter', CAMERA.back_offset_m)
+        cam_p, _ = hand_camera_pose(state['tool'], TOOL_ROTATION, 'baxter', CAMERA.back_offset_m,
+                                    CAMERA.side_offset_m)
         return render(cam_p, cam_r, box_centre)
 
     def move(delta_camera):
@@ -72,6 +74,9 @@ def test_hand_camera_looks_along_the_approach():
     np.testing.assert_allclose(rotation[:, 2], [0, 0, -1])           # optical axis = approach (down)
     np.testing.assert_allclose(position, PLANNED_TOOL + [0, 0, 0.12])
     np.testing.assert_allclose(np.linalg.det(rotation), 1.0)
+    # the side offset runs along the plate direction (Baxter: minus the tool x axis)
+    shifted, _ = hand_camera_pose(PLANNED_TOOL, TOOL_ROTATION, 'baxter', 0.12, 0.05)
+    np.testing.assert_allclose(shifted - position, [-0.05, 0, 0], atol=1e-12)
 
 
 @pytest.mark.parametrize('arm_error', [[0.02, 0.0, 0.0], [0.0, -0.02, 0.0], [-0.014, 0.014, 0.0]])

@@ -18,13 +18,15 @@ PROFILE_NAMES = ('baxter_wide', 'baxter_thin', 'pr2')
 
 @dataclass(frozen=True)
 class HandCamera:
-    """Pinhole hand camera looking along the tool's approach axis, `back_offset_m` behind the tool frame origin."""
+    """Pinhole hand camera looking along the tool's approach axis, `back_offset_m` behind the tool frame origin
+    and `side_offset_m` beside it along the plate direction (so the fingers stay out of its view)."""
 
     width: int = 320
     height: int = 200
     fx: float = 200.0
     fy: float = 200.0
-    back_offset_m: float = 0.12
+    back_offset_m: float = 0.02
+    side_offset_m: float = 0.045
 
     @property
     def cx(self) -> float:

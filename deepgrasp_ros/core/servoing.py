@@ -18,7 +18,8 @@ It stops with a reason: 'centred', 'object_lost' (too few object pixels: the obj
 'max_iterations', or 'move_failed' (the arm could not make the correction).
 
 Hand camera frame: optical z = the approach, x = the closing direction, y = the plate direction (right-handed),
-`back_offset_m` behind the tool frame origin on the approach axis.
+`back_offset_m` behind the tool frame origin on the approach axis and `side_offset_m` beside it along the plate
+direction.
 """
 from __future__ import annotations
 
@@ -68,12 +69,13 @@ class ServoResult:
         return np.sum(self.corrections_m, axis=0) if self.corrections_m else np.zeros(3)
 
 
-def hand_camera_pose(tool_position, tool_rotation, robot: str, back_offset_m: float) -> tuple[np.ndarray, np.ndarray]:
+def hand_camera_pose(tool_position, tool_rotation, robot: str, back_offset_m: float,
+                     side_offset_m: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Hand camera optical frame (position, rotation) from a tool pose (same parent frame)."""
     from deepgrasp_ros.core.gripper_frames import grasp_rotation_from_tool
     grasp = grasp_rotation_from_tool(tool_rotation, robot)      # columns approach, closing, plate
     rotation = np.column_stack([grasp[:, 1], grasp[:, 2], grasp[:, 0]])  # optical x, y, z
-    position = np.asarray(tool_position, dtype=float) - back_offset_m * grasp[:, 0]
+    position = np.asarray(tool_position, dtype=float) - back_offset_m * grasp[:, 0] + side_offset_m * grasp[:, 2]
     return position, rotation
 
 

@@ -1,0 +1,273 @@
+"""The paper's grasp execution as a ROS-free state machine ("Robotic Experiments").
+
+  1. refuse a grasp pose that is stale, below the table, approaching from below, or out of reach (with a reason);
+  2. open the gripper, move to the pre-grasp 10 cm back along the approach (through a waypoint above it, so the
+     free-space move does not sweep the gripper through the scene), the gripper oriented to the approach and turned
+     about it by the rectangle's angle;
+  3. visual servoing with the hand camera (profiles with `visual_servoing`, Baxter in the paper);
+  4. advance 14 cm along the approach, close, lift 30 cm, hold 1 s, and report success or the reason of failure.
+
+The arm is reached through `ArmInterface` (the fake robot in-process, or the executor node's topics), so the same
+sequence runs in the demo, in the ROS executor and in tests. Poses are in the robot base frame; the grasp rotation has
+the grasp-frame columns (approach, closing, plate) and is converted to the tool frame by core/gripper_frames.py.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from deepgrasp_ros.core.gripper_frames import equivalent_tool_rotations
+from deepgrasp_ros.core.servoing import ServoResult, ServoSettings, hand_camera_pose, predicted_centroid, servo
+from deepgrasp_ros.core.trajectory import PlanningError, Trajectory, plan_cartesian_line, plan_joint_motion
+from deepgrasp_ros.errors import InputError
+
+TRANSFER_HEIGHT_M = 0.10  # the free-space move ends this far above the pre-grasp, then descends on a line
+
+
+class GraspRefused(InputError):
+    """The grasp pose cannot be executed safely; `code` is one of stale, below_table, approach_from_below,
+    unreachable, invalid."""
+
+    def __init__(self, code: str, message: str):
+        super().__init__(f'{code}: {message}')
+        self.code = code
+
+
+class ArmInterface(Protocol):
+    """What the sequence needs from a robot (fake or real)."""
+
+    def joint_positions(self) -> np.ndarray: ...
+
+    def execute(self, trajectory: Trajectory) -> bool: ...
+
+    def set_gripper(self, width_m: float) -> bool: ...
+
+    def hand_image(self) -> np.ndarray | None: ...
+
+    def wait(self, seconds: float) -> None: ...
+
+    def holding_object(self) -> bool | None: ...
+
+
+@dataclass
+class GraspTarget:
+    """A grasp in the robot base frame. `object_points` (base frame) and `object_rgb` feed the visual servoing."""
+
+    position: np.ndarray
+    rotation: np.ndarray
+    stamp_s: float | None = None
+    object_points: np.ndarray | None = None
+    object_rgb: np.ndarray | None = None
+
+
+@dataclass
+class GraspPlan:
+    target: GraspTarget
+    tool_rotation: np.ndarray
+    pre_grasp: np.ndarray
+    final: np.ndarray
+    lift: np.ndarray
+    advance_m: float
+    q_pre_grasp: np.ndarray
+    transfer: list
+
+
+@dataclass
+class SequenceResult:
+    success: bool
+    stage: str            # where it ended: refused, transfer, servo, advance, close, lift, hold, done
+    reason: str
+    ik_ok: bool | None    # None when the sequence was refused before IK was tried
+    servo: ServoResult | None = None
+    advance_m: float = float('nan')
+    events: list = field(default_factory=list)
+
+    def as_dict(self) -> dict:
+        servo = None
+        if self.servo is not None:
+            servo = {'converged': self.servo.converged, 'reason': self.servo.reason,
+                     'iterations': self.servo.iterations, 'error_px': _finite(self.servo.error_px),
+                     'error_m': _finite(self.servo.error_m),
+                     'correction_m': [round(float(c), 5) for c in self.servo.total_correction_m]}
+        return {'success': self.success, 'stage': self.stage, 'reason': self.reason, 'ik_ok': self.ik_ok,
+                'servo': servo, 'advance_m': _finite(self.advance_m), 'events': list(self.events)}
+
+
+def _finite(value: float):
+    return None if value is None or not math.isfinite(value) else round(float(value), 6)
+
+
+class GraspSequence:
+    """Plans and runs the paper's sequence for one robot profile (see module docstring)."""
+
+    def __init__(self, robot, profile, table_height: float | None = None,
+                 servo_settings: ServoSettings = ServoSettings()):
+        self.robot = robot
+        self.profile = profile
+        self.settings = profile.sequence
+        self.table_height = robot.definition.table_height if table_height is None else float(table_height)
+        self.servo_settings = servo_settings
+
+    # ------------------------------------------------------------------ planning (no motion)
+    def check_target(self, target: GraspTarget, now_s: float | None = None) -> None:
+        """Refuse stale, invalid, below-table and from-below grasps (GraspRefused with the reason)."""
+        position = np.asarray(target.position, dtype=float)
+        rotation = np.asarray(target.rotation, dtype=float)
+        if position.shape != (3,) or rotation.shape != (3, 3) or not (
+                np.all(np.isfinite(position)) and np.all(np.isfinite(rotation))):
+            raise GraspRefused('invalid', 'the grasp pose needs a finite position and a 3x3 rotation')
+        if np.abs(rotation.T @ rotation - np.eye(3)).max() > 1e-3 or np.linalg.det(rotation) < 0:
+            raise GraspRefused('invalid', 'the grasp orientation is not a rotation')
+        if target.stamp_s is not None and now_s is not None:
+            age = now_s - target.stamp_s
+            if age > self.settings.max_pose_age_s:
+                raise GraspRefused('stale', f'the grasp pose is {age:.1f} s old (limit '
+                                   f'{self.settings.max_pose_age_s:.1f} s): detect again')
+        if position[2] < self.table_height - 0.01:
+            raise GraspRefused('below_table', f'the grasp point is {100 * (self.table_height - position[2]):.1f} cm '
+                               f'below the table top (z {position[2]:.3f} m < {self.table_height:.3f} m)')
+        if rotation[2, 0] > 0.0:
+            raise GraspRefused('approach_from_below', 'the approach direction points upwards (from under the table)')
+
+    def plan(self, target: GraspTarget, q_current, now_s: float | None = None) -> GraspPlan:
+        """Check the target and solve every pose of the sequence before anything moves."""
+        self.check_target(target, now_s)
+        robot, s = self.robot, self.settings
+        q_current = robot.clip(robot.check_q(q_current))
+        position = np.asarray(target.position, dtype=float)
+        approach = np.asarray(target.rotation, dtype=float)[:, 0]
+        pre_grasp = position - s.pre_grasp_distance_m * approach
+        advance = s.advance_m
+        floor = self.table_height + s.table_clearance_m
+        if approach[2] < -1e-6:
+            # Deliberate difference from the paper: the 14 cm advance is shortened so that the finger tips stay
+            # above the table (the real Baxter's compliant arm absorbed that contact; a planner should not rely on it).
+            advance = min(advance, (pre_grasp[2] - floor) / -approach[2])
+        if advance <= 0.0:
+            raise GraspRefused('below_table', 'the pre-grasp pose is already at the table top')
+        final = pre_grasp + advance * approach
+        lift = final + np.array([0.0, 0.0, s.lift_m])
+        failures = []
+        best = None
+        for tool_rotation in equivalent_tool_rotations(target.rotation, robot.name):
+            try:
+                plan = self._plan_with(target, tool_rotation, q_current, pre_grasp, final, lift, advance)
+            except PlanningError as error:
+                failures.append(str(error))
+                continue
+            distance = float(np.abs(plan.q_pre_grasp - q_current).sum())
+            if best is None or distance < best[0]:
+                best = (distance, plan)
+        if best is None:
+            raise GraspRefused('unreachable', failures[0])
+        return best[1]
+
+    def _plan_with(self, target, tool_rotation, q_current, pre_grasp, final, lift, advance) -> GraspPlan:
+        robot = self.robot
+        above = pre_grasp + np.array([0.0, 0.0, TRANSFER_HEIGHT_M])
+        above_ik = robot.solve_ik(above, tool_rotation, seed=q_current)
+        transfer = []
+        if above_ik.success:
+            transfer.append(plan_joint_motion(robot, q_current, above_ik.q))
+            transfer.append(plan_cartesian_line(robot, above_ik.q, pre_grasp, tool_rotation))
+            q_pre = transfer[-1].end
+        else:
+            pre_ik = robot.solve_ik(pre_grasp, tool_rotation, seed=q_current)
+            if not pre_ik.success:
+                raise PlanningError(f'pre-grasp: {pre_ik.reason}')
+            transfer.append(plan_joint_motion(robot, q_current, pre_ik.q))
+            q_pre = pre_ik.q
+        # the advance and the lift must be possible too (re-planned after servoing, checked now)
+        advance_path = plan_cartesian_line(robot, q_pre, final, tool_rotation)
+        plan_cartesian_line(robot, advance_path.end, lift, tool_rotation)
+        return GraspPlan(target, tool_rotation, pre_grasp, final, lift, advance, q_pre, transfer)
+
+    # ------------------------------------------------------------------ execution
+    def run(self, target: GraspTarget, arm: ArmInterface, now_s: float | None = None) -> SequenceResult:
+        """Plan, then execute on `arm`. Never raises for an unexecutable grasp: the result carries the reason."""
+        events = []
+        try:
+            plan = self.plan(target, arm.joint_positions(), now_s)
+        except GraspRefused as error:
+            return SequenceResult(False, 'refused', str(error), False if error.code == 'unreachable' else None,
+                                  events=events)
+        events.append('planned')
+        return self.execute(plan, arm, events)
+
+    def execute(self, plan: GraspPlan, arm: ArmInterface, events: list | None = None) -> SequenceResult:
+        robot, s, profile = self.robot, self.settings, self.profile
+        events = [] if events is None else events
+
+        def fail(stage, reason, servo_result=None):
+            return SequenceResult(False, stage, reason, True, servo_result, plan.advance_m, events)
+
+        arm.set_gripper(profile.open_width_m)
+        for trajectory in plan.transfer:
+            if not arm.execute(trajectory):
+                return fail('transfer', 'the arm did not reach the pre-grasp pose')
+        events.append('at_pre_grasp')
+
+        correction = np.zeros(3)
+        servo_result = None
+        if profile.visual_servoing and arm.hand_image() is not None:
+            servo_result, correction = self._servo(plan, arm)
+            events.append(f'servo:{servo_result.reason.split(":")[0]}')
+            if servo_result.reason.startswith(('object_lost', 'move_failed')):
+                return fail('servo', servo_result.reason, servo_result)
+
+        try:
+            advance = plan_cartesian_line(robot, arm.joint_positions(), plan.final + correction, plan.tool_rotation)
+        except PlanningError as error:
+            return fail('advance', str(error), servo_result)
+        if not arm.execute(advance):
+            return fail('advance', 'the arm did not complete the advance', servo_result)
+        events.append('advanced')
+        arm.set_gripper(profile.closed_width_m)
+        arm.wait(0.5)
+        events.append('closed')
+        try:
+            lift = plan_cartesian_line(robot, arm.joint_positions(), plan.lift + correction, plan.tool_rotation)
+        except PlanningError as error:
+            return fail('lift', str(error), servo_result)
+        if not arm.execute(lift):
+            return fail('lift', 'the arm did not complete the lift', servo_result)
+        events.append('lifted')
+        arm.wait(s.hold_s)
+        held = arm.holding_object()
+        if held is False:
+            return fail('hold', f'the object was not held after lifting {100 * s.lift_m:.0f} cm and holding '
+                        f'{s.hold_s:.0f} s', servo_result)
+        events.append('held' if held else 'hold_unknown')
+        reason = 'lifted and held' if held else 'sequence completed (the robot cannot tell whether it holds the object)'
+        return SequenceResult(bool(held), 'done', reason, True, servo_result, plan.advance_m, events)
+
+    def _servo(self, plan: GraspPlan, arm: ArmInterface) -> tuple[ServoResult, np.ndarray]:
+        """Run the hand-camera loop at the pre-grasp; returns the result and the total base-frame correction."""
+        robot, camera = self.robot, self.profile.hand_camera
+        intrinsics = camera.intrinsics()
+        cam_p, cam_r = hand_camera_pose(plan.pre_grasp, plan.tool_rotation, robot.name, camera.back_offset_m,
+                                        camera.side_offset_m)
+        target_px = None
+        if plan.target.object_points is not None and len(plan.target.object_points):
+            points_camera = (np.asarray(plan.target.object_points, dtype=float) - cam_p) @ cam_r
+            target_px = predicted_centroid(points_camera, intrinsics)
+        state = {'correction': np.zeros(3)}
+
+        def move(delta_camera: np.ndarray) -> bool:
+            delta = cam_r @ delta_camera
+            goal = plan.pre_grasp + state['correction'] + delta
+            try:
+                path = plan_cartesian_line(robot, arm.joint_positions(), goal, plan.tool_rotation, step_m=0.005)
+            except PlanningError:
+                return False
+            if not arm.execute(path):
+                return False
+            state['correction'] = state['correction'] + delta
+            return True
+
+        result = servo(arm.hand_image, move, intrinsics, camera.back_offset_m + self.settings.pre_grasp_distance_m,
+                       target_px, plan.target.object_rgb, settings=self.servo_settings)
+        return result, state['correction']
