@@ -11,7 +11,7 @@ import tifffile
 
 from deepgrasp_ros.core.cornell import (
     CornellDataset, dataset_summary, iterate_dataset, list_image_numbers, load_background, load_cornell_image,
-    load_object_ids, read_rectangles,
+    load_object_ids, load_sample_background, read_rectangles,
 )
 from deepgrasp_ros.core.rectangles import rectangle_corners
 from deepgrasp_ros.errors import InputError
@@ -103,7 +103,7 @@ def dataset(tmp_path):
 def test_loads_labelled_image_from_nn_folder(dataset):
     folder, rgb, z, positives, negatives = write_image(dataset, 100)  # rewrite to get the arrays back
     sample = load_cornell_image(dataset, 100)
-    assert sample.folder == dataset / '01'
+    assert sample.folder == dataset and sample.image_folder == dataset / '01'
     np.testing.assert_array_equal(sample.color, rgb)
     assert np.isnan(sample.depth[0, 0]) and np.count_nonzero(np.isnan(sample.depth)) == 1
     np.testing.assert_allclose(sample.depth[1:, 1:], z[1:, 1:])
@@ -130,10 +130,13 @@ def test_iterates_all_folders_in_number_order(dataset):
 
 
 def test_background_colour_and_depth(dataset):
-    color, depth = load_background(dataset, 3)
+    sample = load_cornell_image(dataset, 101)
+    color, depth = load_background(sample.folder, sample.background_number)
     assert color.shape == (H, W, 3) and tuple(color[0, 0]) == (10, 200, 200)
     assert depth.dtype == np.float32 and np.allclose(depth, 0.9)
     assert load_background(dataset, 99) == (None, None)
+    np.testing.assert_array_equal(load_sample_background(sample)[0], color)
+    assert load_sample_background(load_cornell_image(dataset, 205)) == (None, None)  # 205 is not in the mapping
 
 
 def test_nan_rectangles_are_skipped_and_counted(dataset):
@@ -201,7 +204,7 @@ def test_flat_folder_and_sim_extras(tmp_path):
     intr = {'fx': 60.0, 'fy': 61.0, 'cx': 31.5, 'cy': 23.5, 'width': W, 'height': H}
     (folder / 'pcd1000meta.json').write_text(json.dumps({'intrinsics': intr, 'seed': 3}))
     sample = load_cornell_image(root, 1000)
-    assert sample.folder == root
+    assert sample.folder == root and sample.image_folder == root
     np.testing.assert_array_equal(sample.label_mask, mask)
     assert sample.intrinsics.as_dict() == intr and sample.meta['seed'] == 3
     (folder / 'pcd1000meta.json').write_text('{"intrinsics": \n  {"fx": }}')

@@ -50,13 +50,14 @@ class CornellSample:
     negatives: list
     object_id: int | None = None
     background_number: int | None = None
-    folder: Path | None = None              # the folder the image files were found in
+    folder: Path | None = None              # the dataset folder (pass it to load_background)
     skipped_rectangles: int = 0             # rectangles dropped because a coordinate was NaN or infinite
     intrinsics: CameraIntrinsics = field(default_factory=CameraIntrinsics.kinect_default)
     meta: dict = field(default_factory=dict)
     label_mask: np.ndarray | None = None    # (H, W) uint8, 0 = table, k = k-th object (sim only)
     object_name: str | None = None
     depth_source: str = ''                  # 'tiff' or 'pointcloud'
+    image_folder: Path | None = None        # where the image's files are (DIR/NN/ or DIR itself)
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -318,9 +319,10 @@ class CornellDataset:
         object_id, object_name = self.objects.get(number, (None, None))
         return CornellSample(
             number=number, color=color, depth=depth, positives=positives, negatives=negatives,
-            object_id=object_id, background_number=self.background_mapping.get(number), folder=image_folder,
+            object_id=object_id, background_number=self.background_mapping.get(number), folder=self.root,
             skipped_rectangles=skipped_pos + skipped_neg, intrinsics=intrinsics, meta=meta,
-            label_mask=label_mask, object_name=object_name, depth_source=source)
+            label_mask=label_mask, object_name=object_name, depth_source=source,
+            image_folder=image_folder)
 
     def __iter__(self) -> Iterator[CornellSample]:
         return iterate_dataset(self)
@@ -371,12 +373,11 @@ def load_background(folder: str | os.PathLike, number: int) -> tuple[np.ndarray 
     return color, depth
 
 
-def load_sample_background(folder: str | os.PathLike,
-                           sample: CornellSample) -> tuple[np.ndarray | None, np.ndarray | None]:
+def load_sample_background(sample: CornellSample) -> tuple[np.ndarray | None, np.ndarray | None]:
     """The background frame mapped to `sample` ((None, None) when the dataset maps none)."""
-    if sample.background_number is None:
+    if sample.background_number is None or sample.folder is None:
         return None, None
-    return load_background(folder, sample.background_number)
+    return load_background(sample.folder, sample.background_number)
 
 
 def dataset_summary(folder: str | os.PathLike) -> dict:
