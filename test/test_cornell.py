@@ -135,6 +135,8 @@ def test_background_colour_and_depth(dataset):
     assert color.shape == (H, W, 3) and tuple(color[0, 0]) == (10, 200, 200)
     assert depth.dtype == np.float32 and np.allclose(depth, 0.9)
     assert load_background(dataset, 99) == (None, None)
+    (dataset / 'backgrounds' / 'pcdb0003r.png').rename(dataset / 'backgrounds' / 'pcdb_0003.png')  # README spelling
+    np.testing.assert_array_equal(load_background(dataset, 3)[0], color)
     np.testing.assert_array_equal(load_sample_background(sample)[0], color)
     assert load_sample_background(load_cornell_image(dataset, 205)) == (None, None)  # 205 is not in the mapping
 

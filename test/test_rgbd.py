@@ -246,3 +246,26 @@ def test_pointcloud_from_depth_matches_backproject():
     assert cloud.shape == (4, 6, 3)
     np.testing.assert_allclose(cloud[3, 5], backproject(5, 3, 2.0, intr))
     assert np.isnan(cloud[1, 2]).all()
+
+
+def plane_residual_mm(points: np.ndarray) -> float:
+    """Median distance (mm) of points to their robust least-squares plane."""
+    for _ in range(5):
+        centre = points.mean(axis=0)
+        normal = np.linalg.svd(points - centre, full_matrices=False)[2][2]
+        residual = np.abs((points - centre) @ normal)
+        points = points[residual < max(3 * np.median(residual), 0.002)]
+    return 1000 * float(np.median(residual))
+
+
+def test_real_cornell_tiff_is_range_from_the_camera(cornell_samples_dir):
+    # evidence for the documented meaning of Cornell depth: read as range along Kinect rays, the table is flat
+    depth = load_depth_tiff(cornell_samples_dir / 'pcd0100d.tiff').astype(np.float64)
+    table = (slice(300, 470, 3), slice(100, 540, 3))  # in front of the object
+    as_range = pointcloud_from_depth(range_to_optical_depth(depth, KINECT), KINECT)[table].reshape(-1, 3)
+    as_z = pointcloud_from_depth(depth, KINECT)[table].reshape(-1, 3)
+    assert plane_residual_mm(as_range) < 5.0
+    assert plane_residual_mm(as_range) < 0.5 * plane_residual_mm(as_z)
+    # and its normals (after conversion to optical z) agree with that plane: the table faces the camera
+    normals = surface_normals(range_to_optical_depth(depth, KINECT), KINECT)[table].reshape(-1, 3)
+    assert np.nanmedian(normals[:, 2]) < -0.3

@@ -12,7 +12,8 @@ NN is image_number // 100 as two digits. A flat folder (all files directly in DI
 What `CornellSample.depth` means (float32 metres, NaN invalid, (H, W) like the colour image), by source:
 
 * ``pcdNNNNd.tiff`` from the simulator: camera optical z (REP 118 depth image), metres.
-* ``pcdNNNNd.tiff`` made from a real Cornell cloud (GG-CNN style): range ||(x, y, z)|| / 1000, metres from the Kinect.
+* ``pcdNNNNd.tiff`` made from a real Cornell cloud (GG-CNN style): range ||(x, y, z)|| / 1000, metres from the Kinect
+  (the cloud's origin is at the camera, see `rgbd.depth_from_pointcloud_file`).
 * ``pcdNNNN.txt`` (a real Cornell cloud, used when there is no tiff): the same range, computed by
   `rgbd.depth_from_pointcloud_file`, so that both real sources agree. The authors' code used the raw robot-frame z in
   millimetres (larger = closer); we deliberately convert to distance from the camera (smaller = closer), the
@@ -361,9 +362,11 @@ def load_background(folder: str | os.PathLike, number: int) -> tuple[np.ndarray 
     root = _root(folder)
     color = depth = None
     for place in (root / 'backgrounds', root):
-        color_path = place / f'pcdb{int(number):04d}r.png'
+        # pcdbMMMMr.png as in the authors' code and the mapping file; pcdb_MMMM.png as the dataset README spells it
+        color_paths = [place / f'pcdb{int(number):04d}r.png', place / f'pcdb_{int(number):04d}.png']
         depth_path = place / f'pcdb{int(number):04d}d.tiff'
-        if color is None and color_path.is_file():
+        color_path = next((p for p in color_paths if p.is_file()), None)
+        if color is None and color_path is not None:
             color = _read_color(color_path)
         if depth is None and depth_path.is_file():
             depth = load_depth_tiff(depth_path)

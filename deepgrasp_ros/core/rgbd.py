@@ -246,9 +246,11 @@ def depth_from_pointcloud_file(path: str | os.PathLike, width: int = CORNELL_WID
                                value: str = 'range') -> np.ndarray:
     """Depth image from a Cornell ASCII point cloud (FIELDS x y z rgb index; index = row * width + col).
 
-    value='range' (default): ||(x, y, z)|| / 1000, the distance in metres from the sensor at the origin of the
-    Cornell clouds (their units are millimetres). This is the same quantity as the GG-CNN style pcdNNNNd.tiff, so
-    both depth sources of a real Cornell image agree.
+    value='range' (default): ||(x, y, z)|| / 1000, the distance in metres from the origin of the cloud (its units
+    are millimetres). The dataset README calls the frame "relative to the base of the robot", but its origin is at
+    the camera: the GG-CNN tiffs, made the same way, back-project along Kinect rays onto a flat table (median plane
+    residual 2.8 mm on pcd0100, against 10 mm when read as optical z). This is the same quantity as the GG-CNN style
+    pcdNNNNd.tiff, so both depth sources of a real Cornell image agree; range_to_optical_depth gives optical z.
     value='z': z / 1000 as the authors' code uses it (original_code_facts.md 1.1): the robot-frame height-like
     coordinate, larger = closer to the camera, in metres. Deliberate difference: the default is range, because
     everything in core/ treats depth as distance from the camera (smaller = closer).
