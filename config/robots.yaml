@@ -53,9 +53,11 @@ baxter_wide: &baxter_profile
     fx: 200.0
     fy: 200.0
     # optical frame: looking along the approach, 2 cm behind the fingertips and 4.5 cm beside them along the
-    # plate direction (out of the fingers' way, like Baxter's cuff camera beside its gripper)
+    # plate direction (out of the fingers' way, like Baxter's cuff camera beside its gripper), turned to look at
+    # the point 10 cm in front of the finger tips (the object at the pre-grasp)
     back_offset_m: 0.02
     side_offset_m: 0.045
+    look_at_m: 0.10
   base_T_camera:                      # Kinect on Baxter's head looking down at the table in front of the left arm
     - [0.3162, -0.8018, 0.5071, 0.10]
     - [-0.9487, -0.2673, 0.1690, 0.05]
@@ -111,6 +113,7 @@ pr2:
     fy: 200.0
     back_offset_m: 0.02
     side_offset_m: 0.045
+    look_at_m: 0.10
   base_T_camera:                      # PR2 head Kinect (base_footprint frame) looking down at the table
     - [0.3714, -0.7279, 0.5764, 0.10]
     - [-0.9285, -0.2911, 0.2306, 0.0]

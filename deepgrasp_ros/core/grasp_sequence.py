@@ -249,7 +249,8 @@ class GraspSequence:
         robot, camera = self.robot, self.profile.hand_camera
         intrinsics = camera.intrinsics()
         cam_p, cam_r = hand_camera_pose(plan.pre_grasp, plan.tool_rotation, robot.name, camera.back_offset_m,
-                                        camera.side_offset_m)
+                                        camera.side_offset_m, camera.look_at_m)
+        approach = np.asarray(plan.target.rotation, dtype=float)[:, 0]
         target_px = None
         if plan.target.object_points is not None and len(plan.target.object_points):
             points_camera = (np.asarray(plan.target.object_points, dtype=float) - cam_p) @ cam_r
@@ -258,6 +259,7 @@ class GraspSequence:
 
         def move(delta_camera: np.ndarray) -> bool:
             delta = cam_r @ delta_camera
+            delta = delta - delta.dot(approach) * approach   # lateral only: the pre-grasp distance stays 10 cm
             goal = plan.pre_grasp + state['correction'] + delta
             try:
                 path = plan_cartesian_line(robot, arm.joint_positions(), goal, plan.tool_rotation, step_m=0.005)
@@ -268,6 +270,7 @@ class GraspSequence:
             state['correction'] = state['correction'] + delta
             return True
 
-        result = servo(arm.hand_image, move, intrinsics, camera.back_offset_m + self.settings.pre_grasp_distance_m,
+        distance = float(np.linalg.norm(plan.pre_grasp + self.settings.pre_grasp_distance_m * approach - cam_p))
+        result = servo(arm.hand_image, move, intrinsics, distance,
                        target_px, plan.target.object_rgb, settings=self.servo_settings)
         return result, state['correction']

@@ -19,7 +19,8 @@ PROFILE_NAMES = ('baxter_wide', 'baxter_thin', 'pr2')
 @dataclass(frozen=True)
 class HandCamera:
     """Pinhole hand camera looking along the tool's approach axis, `back_offset_m` behind the tool frame origin
-    and `side_offset_m` beside it along the plate direction (so the fingers stay out of its view)."""
+    and `side_offset_m` beside it along the plate direction (so the fingers stay out of its view), turned to look
+    at the point `look_at_m` in front of the tool (the object at the pre-grasp)."""
 
     width: int = 320
     height: int = 200
@@ -27,6 +28,7 @@ class HandCamera:
     fy: float = 200.0
     back_offset_m: float = 0.02
     side_offset_m: float = 0.045
+    look_at_m: float | None = 0.10
 
     @property
     def cx(self) -> float:

@@ -69,13 +69,24 @@ class ServoResult:
         return np.sum(self.corrections_m, axis=0) if self.corrections_m else np.zeros(3)
 
 
-def hand_camera_pose(tool_position, tool_rotation, robot: str, back_offset_m: float,
-                     side_offset_m: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-    """Hand camera optical frame (position, rotation) from a tool pose (same parent frame)."""
+def hand_camera_pose(tool_position, tool_rotation, robot: str, back_offset_m: float, side_offset_m: float = 0.0,
+                     look_at_m: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Hand camera optical frame (position, rotation) from a tool pose (same parent frame).
+
+    Without look_at_m the optical axis is parallel to the approach; with it the camera is turned so that its axis
+    passes through the point look_at_m in front of the tool on the approach axis (where the object is at the
+    pre-grasp), which keeps a side-mounted camera's view centred on the grasp.
+    """
     from deepgrasp_ros.core.gripper_frames import grasp_rotation_from_tool
     grasp = grasp_rotation_from_tool(tool_rotation, robot)      # columns approach, closing, plate
-    rotation = np.column_stack([grasp[:, 1], grasp[:, 2], grasp[:, 0]])  # optical x, y, z
     position = np.asarray(tool_position, dtype=float) - back_offset_m * grasp[:, 0] + side_offset_m * grasp[:, 2]
+    z_axis = grasp[:, 0]
+    if look_at_m is not None:
+        z_axis = np.asarray(tool_position, dtype=float) + look_at_m * grasp[:, 0] - position
+        z_axis = z_axis / np.linalg.norm(z_axis)
+    x_axis = grasp[:, 1] - z_axis.dot(grasp[:, 1]) * z_axis     # closing direction, made orthogonal to the axis
+    x_axis = x_axis / np.linalg.norm(x_axis)
+    rotation = np.column_stack([x_axis, np.cross(z_axis, x_axis), z_axis])  # optical x, y, z
     return position, rotation
 
 

@@ -1,0 +1,142 @@
+"""The fake robot: an arm model that integrates commanded joint trajectories, with the simulator's parallel-jaw
+gripper carried along the arm's forward kinematics, so that a grasp succeeds or fails in physics.
+
+Only the gripper is a physical body (the arm links are not simulated: they never touch the scene in a top-down
+table-top grasp). Every physics step (240 Hz) the trajectory is sampled, FK gives the tool pose in the robot base
+frame, `world_T_base` places it in the sim world, and the gripper palm is driven there (the sim gripper's frame is
+the grasp frame: x approach, y closing, z plate, origin between the finger tips, converted from the tool frame by
+core/gripper_frames.py).
+
+`position_error_m` is a constant offset between where the arm thinks the tool is and where it really is (world
+frame), like the up-to-2-cm errors of the paper's compliant Baxter; the hand camera sees from the real pose, so
+visual servoing can remove it. ROS-free: the fake robot node and `deepgrasp demo` both drive this class.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from deepgrasp_ros.core.gripper_frames import grasp_rotation_from_tool
+from deepgrasp_ros.core.servoing import hand_camera_pose
+from deepgrasp_ros.core.trajectory import Trajectory
+from deepgrasp_ros.errors import InputError
+from deepgrasp_ros.sim.scene import PHYSICS_HZ
+
+
+def base_pose_for_world(robot, table_height_world: float = 0.0) -> np.ndarray:
+    """world_T_base that puts the sim table centre (world origin) at the middle of the robot's table-top
+    workspace, the sim table top at the robot's nominal table height (robots.yaml)."""
+    workspace = robot.definition.workspace
+    centre = np.array([np.mean(workspace['x']), np.mean(workspace['y']), robot.definition.table_height])
+    world_T_base = np.eye(4)
+    world_T_base[:3, 3] = np.array([0.0, 0.0, table_height_world]) - centre
+    return world_T_base
+
+
+class RobotSim:
+    """Fake arm + physical gripper in a SimWorld (see module docstring)."""
+
+    def __init__(self, world, robot, profile, world_T_base: np.ndarray, q_home=None,
+                 position_error_m=(0.0, 0.0, 0.0), plate_length_m: float = 0.02):
+        self.world = world
+        self.robot = robot
+        self.profile = profile
+        self.world_T_base = np.asarray(world_T_base, dtype=float)
+        self.base_T_world = np.linalg.inv(self.world_T_base)
+        self.q = robot.mid_range.copy() if q_home is None else robot.clip(robot.check_q(q_home))
+        self.position_error = np.asarray(position_error_m, dtype=float).reshape(3)
+        self.gripper = world.gripper(profile.gripper_setting, plate_length_m=plate_length_m)
+        self.time_s = 0.0
+        self.commanded_width = profile.open_width_m
+        self._initial_heights = {}
+        self.place_gripper()
+        self.remember_objects()
+
+    # ---------------------------------------------------------------- state
+    def tool_pose_world(self, q=None) -> tuple[np.ndarray, np.ndarray]:
+        """Real tool pose in the world (FK plus the arm's position error); rotation in the tool convention."""
+        position, rotation = self.robot.forward_kinematics(self.q if q is None else q)
+        world_position = self.world_T_base[:3, :3] @ position + self.world_T_base[:3, 3] + self.position_error
+        return world_position, self.world_T_base[:3, :3] @ rotation
+
+    def gripper_pose_world(self, q=None) -> tuple[np.ndarray, np.ndarray]:
+        position, rotation = self.tool_pose_world(q)
+        return position, grasp_rotation_from_tool(rotation, self.robot.name)
+
+    def place_gripper(self) -> None:
+        """Teleport the gripper to the current FK pose (used at start, not during contact)."""
+        self.gripper.set_pose(*self.gripper_pose_world())
+
+    def remember_objects(self) -> None:
+        """Record each object's height now: 'lifted' is measured against it."""
+        client = self.world.client
+        self._initial_heights = {o.body_id: client.getBasePositionAndOrientation(o.body_id)[0][2]
+                                 for o in self.world.objects}
+
+    # ---------------------------------------------------------------- ArmInterface
+    def joint_positions(self) -> np.ndarray:
+        return self.q.copy()
+
+    def execute(self, trajectory: Trajectory) -> bool:
+        """Integrate a trajectory at the physics rate, the gripper following FK. Refuses limit violations."""
+        robot = self.robot
+        if list(trajectory.joint_names) != list(robot.joint_names):
+            raise InputError(f'trajectory joints {trajectory.joint_names} do not match {robot.joint_names}')
+        if not (np.all(trajectory.positions >= robot.lower - 1e-9) and np.all(trajectory.positions <= robot.upper + 1e-9)):
+            raise InputError('trajectory leaves the joint limits: refused by the fake robot')
+        dt = 1.0 / PHYSICS_HZ
+        steps = max(1, int(np.ceil(trajectory.duration / dt)))
+        for i in range(1, steps + 1):
+            q, _ = trajectory.sample(min(i * dt, trajectory.duration))
+            self.q = q
+            position, rotation = self.gripper_pose_world(q)
+            self.gripper.move_to(position, rotation, duration_s=dt)
+            self.time_s += dt
+        self.q = trajectory.end
+        return True
+
+    def set_gripper(self, width_m: float) -> bool:
+        """Open to width_m, or close with the setting's force when width_m is the closed width."""
+        self.commanded_width = float(width_m)
+        if width_m <= self.profile.closed_width_m + 1e-6:
+            self.gripper.close()
+        else:
+            self.gripper.set_opening(width_m, instant=False)
+        return True
+
+    def wait(self, seconds: float) -> None:
+        steps = int(round(seconds * PHYSICS_HZ))
+        self.gripper.step(steps)
+        self.time_s += steps / PHYSICS_HZ
+
+    def hand_camera_world(self) -> np.ndarray:
+        """world_T_hand_camera (optical frame) from the real tool pose."""
+        camera = self.profile.hand_camera
+        position, rotation = self.tool_pose_world()
+        cam_p, cam_r = hand_camera_pose(position, rotation, self.robot.name, camera.back_offset_m,
+                                        camera.side_offset_m, camera.look_at_m)
+        pose = np.eye(4)
+        pose[:3, :3], pose[:3, 3] = cam_r, cam_p
+        return pose
+
+    def hand_image(self) -> np.ndarray:
+        camera = self.profile.hand_camera
+        frame = self.world.render_from_pose(self.hand_camera_world(), camera.width, camera.height, camera.fx,
+                                            camera.fy, camera.cx, camera.cy)
+        return frame.color
+
+    def held_object(self) -> int | None:
+        """The body that is between the fingers and raised by at least half the lift, if any."""
+        lift = self.profile.sequence.lift_m
+        for body, initial_z in self._initial_heights.items():
+            if self.gripper.object_between_fingers(body) and self.gripper.object_lifted(body, initial_z, 0.5 * lift):
+                return body
+        return None
+
+    def holding_object(self) -> bool:
+        return self.held_object() is not None
+
+    def gripper_width(self) -> float:
+        return self.gripper.opening()
+
+    def remove(self) -> None:
+        self.gripper.remove()
