@@ -2,7 +2,8 @@
 
 Layout (contracts.md A)::
 
-    DIR/NN/pcdNNNNr.png  pcdNNNNd.tiff  pcdNNNN.txt  pcdNNNNcpos.txt  pcdNNNNcneg.txt  [pcdNNNNmask.png  pcdNNNNmeta.json]
+    DIR/NN/pcdNNNNr.png  pcdNNNNd.tiff  pcdNNNN.txt  pcdNNNNcpos.txt  pcdNNNNcneg.txt
+           [pcdNNNNmask.png  pcdNNNNmeta.json]  (simulator only)
     DIR/backgrounds/pcdbMMMMr.png  [pcdbMMMMd.tiff]
     DIR/backgroundMapping.txt      "pcdNNNNr.png pcdbMMMMr.png" per line
     DIR/objects.txt                "<image_number> <object_id> <object_name>" per line ('#' comments); or z.txt

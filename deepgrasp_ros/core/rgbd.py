@@ -234,7 +234,8 @@ def _raise_bad_pcd_line(path: Path, body: list[str], data_start: int, columns: i
             continue
         line_number = data_start + 1 + offset
         if len(parts) != columns:
-            raise InputError(f'{path} line {line_number}: expected {columns} numbers, got {len(parts)}: {raw.strip()!r}')
+            raise InputError(f'{path} line {line_number}: expected {columns} numbers, got {len(parts)}: '
+                             f'{raw.strip()!r}')
         try:
             [float(p) for p in parts]
         except ValueError:
