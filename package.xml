@@ -8,7 +8,7 @@
     sparse-autoencoder-pretrained networks scores oriented grasp rectangles in RGB-D frames; the best one is
     turned into a gripper pose and executed by a Baxter or PR2 arm.
   </description>
-  <maintainer email="deepgrasp@localhost">deepgrasp_ros developers</maintainer>
+  <maintainer email="deepgrasp-maintainers@example.com">deepgrasp_ros developers</maintainer>
   <license>BSD-3-Clause</license>
 
   <exec_depend>rclpy</exec_depend>

@@ -72,10 +72,9 @@ setup(
     },
     zip_safe=False,
     maintainer='deepgrasp_ros developers',
-    maintainer_email='deepgrasp@localhost',
+    maintainer_email='deepgrasp-maintainers@example.com',
     description='Deep learning grasp detection (Lenz, Lee, Saxena) as a ROS 2 node suite.',
     license='BSD-3-Clause',
-    tests_require=['pytest'],
     entry_points={
         'console_scripts': [
             'deepgrasp = deepgrasp_ros.cli:main',
