@@ -48,6 +48,7 @@ class RobotSim:
         self.time_s = 0.0
         self.commanded_width = profile.open_width_m
         self._initial_heights = {}
+        self._active = None
         self.place_gripper()
         self.remember_objects()
 
@@ -76,22 +77,45 @@ class RobotSim:
     def joint_positions(self) -> np.ndarray:
         return self.q.copy()
 
-    def execute(self, trajectory: Trajectory) -> bool:
-        """Integrate a trajectory at the physics rate, the gripper following FK. Refuses limit violations."""
+    def check_trajectory(self, trajectory: Trajectory) -> None:
         robot = self.robot
         if list(trajectory.joint_names) != list(robot.joint_names):
             raise InputError(f'trajectory joints {trajectory.joint_names} do not match {robot.joint_names}')
-        if not (np.all(trajectory.positions >= robot.lower - 1e-9) and np.all(trajectory.positions <= robot.upper + 1e-9)):
+        if not (np.all(np.isfinite(trajectory.positions)) and np.all(trajectory.positions >= robot.lower - 1e-9)
+                and np.all(trajectory.positions <= robot.upper + 1e-9)):
             raise InputError('trajectory leaves the joint limits: refused by the fake robot')
+
+    def command(self, trajectory: Trajectory) -> None:
+        """Start following `trajectory` now (replaces the one in progress, like a trajectory controller)."""
+        self.check_trajectory(trajectory)
+        self._active = (trajectory, self.time_s)
+
+    @property
+    def moving(self) -> bool:
+        active = getattr(self, '_active', None)
+        return active is not None and self.time_s < active[1] + active[0].duration
+
+    def advance(self, seconds: float) -> None:
+        """Step physics for `seconds`, the gripper following the commanded trajectory (or holding still)."""
         dt = 1.0 / PHYSICS_HZ
-        steps = max(1, int(np.ceil(trajectory.duration / dt)))
-        for i in range(1, steps + 1):
-            q, _ = trajectory.sample(min(i * dt, trajectory.duration))
-            self.q = q
-            position, rotation = self.gripper_pose_world(q)
-            self.gripper.move_to(position, rotation, duration_s=dt)
+        for _ in range(max(1, int(round(seconds * PHYSICS_HZ)))):
             self.time_s += dt
+            active = getattr(self, '_active', None)
+            if active is not None:
+                trajectory, start = active
+                self.q, _ = trajectory.sample(self.time_s - start)
+                if self.time_s - start >= trajectory.duration:
+                    self.q = trajectory.end
+                    self._active = None
+            position, rotation = self.gripper_pose_world(self.q)
+            self.gripper.move_to(position, rotation, duration_s=dt)
+
+    def execute(self, trajectory: Trajectory) -> bool:
+        """Integrate a whole trajectory at the physics rate (blocking). Refuses limit violations."""
+        self.command(trajectory)
+        self.advance(trajectory.duration)
         self.q = trajectory.end
+        self._active = None
         return True
 
     def set_gripper(self, width_m: float) -> bool:
@@ -104,9 +128,7 @@ class RobotSim:
         return True
 
     def wait(self, seconds: float) -> None:
-        steps = int(round(seconds * PHYSICS_HZ))
-        self.gripper.step(steps)
-        self.time_s += steps / PHYSICS_HZ
+        self.advance(seconds)
 
     def hand_camera_world(self) -> np.ndarray:
         """world_T_hand_camera (optical frame) from the real tool pose."""
