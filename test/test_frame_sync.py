@@ -59,7 +59,7 @@ def test_queue_is_bounded_and_out_of_order_arrivals_are_sorted():
     for stamp in (5.0, 1.0, 4.0, 2.0, 3.0, 6.0, 7.0):
         matcher.add('depth', stamp, stamp)
     assert matcher.received('depth') == 7
-    kept = [stamp for stamp, _ in matcher._queues['depth']]
+    kept = matcher.stamps('depth')
     assert kept == [3.0, 4.0, 5.0, 6.0, 7.0]
 
 

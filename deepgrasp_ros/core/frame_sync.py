@@ -83,6 +83,11 @@ class FrameMatcher:
         """How many items of a stream were ever added (for diagnostics)."""
         return self._received[stream]
 
+    def stamps(self, stream: str) -> list[float]:
+        """Stamps currently held for one stream, oldest first."""
+        with self._lock:
+            return [stamp for stamp, _ in self._queues[stream]]
+
     def clear(self) -> None:
         with self._lock:
             for queue in self._queues.values():

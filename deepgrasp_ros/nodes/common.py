@@ -423,3 +423,155 @@ def run_node(node_factory: Callable[..., Node], args: Iterable[str] | None = Non
             node.destroy_node()
         rclpy.try_shutdown()
     return status
+
+
+# --------------------------------------------------------------------------------------------- camera inputs
+
+COLOR_TOPIC = 'color/image_raw'
+DEPTH_TOPIC = 'depth/image_raw'
+INFO_TOPIC = 'color/camera_info'
+MASK_TOPIC = 'objects/mask'
+
+
+class CameraFrame:
+    """One synchronised, decoded frame: RGB colour, depth in metres, intrinsics, optional labels, and its header."""
+
+    def __init__(self, header: Header, color: np.ndarray | None, depth: np.ndarray, intrinsics,
+                 labels: np.ndarray | None = None):
+        self.header = header
+        self.color = color
+        self.depth = depth
+        self.intrinsics = intrinsics
+        self.labels = labels
+
+    @property
+    def stamp_s(self) -> float:
+        return stamp_to_seconds(self.header.stamp)
+
+
+class CameraInputs:
+    """Subscribes colour, depth, camera info (and optionally the mask) into a FrameMatcher; decodes on demand.
+
+    The subscription callbacks only store messages (no decoding at 30 Hz, no algorithm in a callback); a service or
+    timer asks for `newest()` and gets a decoded CameraFrame or a MessageError that says what is wrong. The depth
+    image is the anchor: its stamp and frame id become the frame's header.
+    """
+
+    def __init__(self, node: Node, streams: Sequence[str] = ('color', 'depth', 'info'), slop_s: float = 0.02,
+                 queue_size: int = 10, callback_group=None):
+        from deepgrasp_ros.core.frame_sync import FrameMatcher
+
+        topics = {'color': COLOR_TOPIC, 'depth': DEPTH_TOPIC, 'info': INFO_TOPIC, 'mask': MASK_TOPIC}
+        types = {'color': Image, 'depth': Image, 'info': CameraInfo, 'mask': Image}
+        unknown = [name for name in streams if name not in topics]
+        if unknown:
+            raise ValueError(f'unknown camera streams {unknown}')
+        self.node = node
+        self.streams = tuple(streams)
+        self.topics = {name: node.resolve_topic_name(topics[name]) for name in self.streams}
+        self.matcher = FrameMatcher(self.streams, anchor='depth' if 'depth' in self.streams else self.streams[0],
+                                    slop_s=slop_s, queue_size=queue_size,
+                                    describe={name: f'{self._words(name)} on {self.topics[name]}'
+                                              for name in self.streams})
+        self.subscriptions = []
+        for name in self.streams:
+            # the mask is a result of the segmentation node (reliable, a queue of them to match by stamp);
+            # images and camera info are sensor data
+            qos = SENSOR_QOS
+            if name == 'mask':
+                qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=queue_size,
+                                 reliability=ReliabilityPolicy.RELIABLE)
+            self.subscriptions.append(node.create_subscription(
+                types[name], topics[name], self._store(name), qos, callback_group=callback_group))
+
+    @staticmethod
+    def _words(name: str) -> str:
+        return {'color': 'colour image', 'depth': 'depth image', 'info': 'camera info', 'mask': 'object mask'}[name]
+
+    def _store(self, name: str):
+        def callback(msg) -> None:
+            self.matcher.add(name, stamp_to_seconds(msg.header.stamp), msg)
+        return callback
+
+    def newest_messages(self, required: Sequence[str] | None = None, max_age_s: float | None = None):
+        """The newest matched raw messages, or MessageError with the reason (no frame yet, stale...)."""
+        now = self.node.get_clock().now().nanoseconds * 1e-9
+        result = self.matcher.newest(required=required, now_s=now, max_age_s=max_age_s)
+        if not result.ok:
+            raise MessageError(result.reason)
+        return result.frame
+
+    def messages_at(self, stamp_s: float, required: Sequence[str] | None = None):
+        result = self.matcher.at(stamp_s, required=required)
+        if not result.ok:
+            raise MessageError(result.reason)
+        return result.frame
+
+    def newest(self, required: Sequence[str] | None = None, max_age_s: float | None = None,
+               min_valid_depth: float = 0.01) -> CameraFrame:
+        """The newest synchronised frame, decoded and checked (sizes agree, depth usable)."""
+        return decode_frame(self.newest_messages(required, max_age_s), min_valid_depth, self.topics)
+
+
+def decode_frame(matched, min_valid_depth: float = 0.01, topics: Mapping[str, str] | None = None) -> CameraFrame:
+    """Matched raw messages -> CameraFrame, raising MessageError naming the topic for anything unusable."""
+    topics = dict(topics or {})
+    items = matched.items
+    depth_msg = items['depth']
+    depth = image_to_depth(depth_msg, f'depth ({topics.get("depth", DEPTH_TOPIC)})')
+    color = None
+    if 'color' in items:
+        color = image_to_color(items['color'], f'color ({topics.get("color", COLOR_TOPIC)})')
+    intrinsics = None
+    if 'info' in items:
+        intrinsics = camera_info_to_intrinsics(items['info'], f'camera info ({topics.get("info", INFO_TOPIC)})')
+    check_same_size(color if color is not None else depth[:, :, None], depth, intrinsics)
+    labels = None
+    if 'mask' in items:
+        labels = image_to_mask(items['mask'], f'mask ({topics.get("mask", MASK_TOPIC)})')
+        if labels.shape != depth.shape:
+            raise MessageError(f'object mask {labels.shape[1]}x{labels.shape[0]} and depth '
+                               f'{depth.shape[1]}x{depth.shape[0]} differ in size')
+    check_depth_valid(depth, min_valid_depth)
+    return CameraFrame(copy_header(depth_msg.header), color, depth, intrinsics, labels)
+
+
+def pose_dict(msg: PoseStamped) -> dict:
+    """PoseStamped -> JSON-ready dict (frame id, position in metres, orientation as x, y, z, w)."""
+    p, o = msg.pose.position, msg.pose.orientation
+    return {'frame_id': msg.header.frame_id,
+            'position': [round(p.x, 5), round(p.y, 5), round(p.z, 5)],
+            'orientation_xyzw': [round(o.x, 6), round(o.y, 6), round(o.z, 6), round(o.w, 6)]}
+
+
+def grasp_pose_messages(grasp_pose, header: Header, base_T_camera: np.ndarray | None = None,
+                        base_frame: str = '') -> dict[str, PoseStamped]:
+    """A core GraspPose -> PoseStamped messages: 'pose' and 'pre_grasp_pose' in the camera frame (the image's
+    header), plus 'base_pose' and 'base_pre_grasp_pose' in the robot base frame when an extrinsic is given.
+
+    Orientation: the grasp frame's x axis is the approach, y the closing direction, z the plate direction
+    (DESIGN.md section 3); the executor converts it to each robot's tool frame.
+    """
+    from deepgrasp_ros.core.transforms import transform_pose
+
+    messages = {
+        'pose': pose_stamped(grasp_pose.position, grasp_pose.rotation, header),
+        'pre_grasp_pose': pose_stamped(grasp_pose.pre_grasp_position, grasp_pose.rotation, header),
+    }
+    if base_T_camera is not None:
+        base_header = make_header(base_frame, header.stamp)
+        for name, position in (('base_pose', grasp_pose.position), ('base_pre_grasp_pose',
+                                                                    grasp_pose.pre_grasp_position)):
+            base_position, base_rotation = transform_pose(base_T_camera, position, grasp_pose.rotation)
+            messages[name] = pose_stamped(base_position, base_rotation, base_header)
+    return messages
+
+
+def robot_base(robot_profile_name: str) -> tuple[np.ndarray, str]:
+    """(base_T_camera, base frame id) of a robot profile in config/robots.yaml."""
+    from deepgrasp_ros.core.robot_profiles import load_robot_profile
+
+    config = load_yaml_config('robots.yaml')
+    profile = load_robot_profile(robot_profile_name, config)
+    base_frame = str(((config.get('robot_models') or {}).get(profile.robot) or {}).get('base_frame', 'base'))
+    return profile.base_T_camera, base_frame

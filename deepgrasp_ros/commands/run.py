@@ -1,0 +1,180 @@
+"""`deepgrasp run`: bring up the node suite under namespace `deepgrasp` (no `ros2 launch` on PyPI).
+
+In one process by default (a multi-threaded executor with one node object per role), or one process per node with
+`--processes` (the console scripts, as `ros2 run` would start them). The loopback Fast DDS profile is used when
+FASTRTPS_DEFAULT_PROFILES_FILE is unset; Ctrl-C stops everything cleanly.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+from deepgrasp_ros.errors import InputError
+
+ROBOTS = ('baxter_wide', 'baxter_thin', 'pr2')
+
+SCRIPT_MODULES = {
+    'fake_camera': 'deepgrasp_ros.nodes.fake_camera',
+    'segmentation': 'deepgrasp_ros.nodes.segmentation',
+    'detection': 'deepgrasp_ros.nodes.detection',
+    'grasp_pose': 'deepgrasp_ros.nodes.grasp_pose',
+    'executor': 'deepgrasp_ros.nodes.arm_executor',
+    'fake_robot': 'deepgrasp_ros.nodes.fake_robot',
+}
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser(
+        'run', help='start the node suite (fake camera, segmentation, detection, grasp pose, executor, fake robot)',
+        description='Start the deepgrasp node suite under a namespace (default deepgrasp). Services: '
+                    '/deepgrasp/detection/detect_grasp, /deepgrasp/segmentation/capture_background, '
+                    '/deepgrasp/executor/execute_grasp; topics /deepgrasp/color/image_raw, '
+                    '/deepgrasp/depth/image_raw, /deepgrasp/color/camera_info, /deepgrasp/grasp/pose, '
+                    '/deepgrasp/grasp/pre_grasp_pose. Anything after --ros-args goes to the nodes, e.g. '
+                    '--ros-args -p max_frame_age:=2.0 --params-file my_nodes.yaml.',
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser.add_argument('--robot', default='baxter_wide', choices=ROBOTS,
+                        help='robot profile of config/robots.yaml (gripper, detection search profile, extrinsics)')
+    parser.add_argument('--source', default='sim',
+                        help='fake camera source: sim | none (a real camera publishes the topics) | cornell:DIR | '
+                             'bag:FILE (rosbag2, sqlite3 or mcap)')
+    parser.add_argument('--namespace', default='deepgrasp', help='namespace of every node, topic and service')
+    parser.add_argument('--rate', type=float, default=None, help='fake camera frames per second (default 30)')
+    parser.add_argument('--no-fake-robot', action='store_true',
+                        help='do not start the fake robot (a real robot, bridged, listens to the executor)')
+    parser.add_argument('--processes', action='store_true', help='one process per node instead of one process')
+    parser.add_argument('--duration', type=float, default=None, help='stop after this many seconds (default: Ctrl-C)')
+    parser.add_argument('--json', metavar='PATH', help='write the started nodes, services and topics as JSON')
+    parser.add_argument('ros_args', nargs=argparse.REMAINDER,
+                        help='--ros-args ... passed to every node (parameters, remappings, params files)')
+    parser.set_defaults(func=run)
+
+
+def check_source(source: str) -> None:
+    kind, _, argument = source.partition(':')
+    if source in ('sim', 'none'):
+        return
+    if kind not in ('cornell', 'bag') or not argument:
+        raise InputError(f'--source {source!r}: use sim, none, cornell:DIR or bag:FILE')
+    if not os.path.exists(argument):
+        raise InputError(f'--source {source}: {argument} does not exist')
+
+
+def ros_arguments(args) -> list[str]:
+    extra = list(args.ros_args or [])
+    if extra and extra[0] == '--':
+        extra = extra[1:]
+    if extra and extra[0] != '--ros-args':
+        raise InputError(f'unexpected arguments {extra}: node arguments go after --ros-args')
+    return extra
+
+
+def interface_summary(namespace: str, roles: list[str]) -> dict:
+    ns = '/' + namespace.strip('/') if namespace.strip('/') else ''
+    return {
+        'namespace': ns or '/',
+        'nodes': [f'{ns}/{role}' for role in roles],
+        'services': {'detect_grasp': f'{ns}/detection/detect_grasp',
+                     'capture_background': f'{ns}/segmentation/capture_background',
+                     'next_scene': f'{ns}/fake_camera/next_scene',
+                     'execute_grasp': f'{ns}/executor/execute_grasp'},
+        'topics': {name: f'{ns}/{name}' for name in (
+            'color/image_raw', 'depth/image_raw', 'color/camera_info', 'objects/mask', 'grasp/rectangle',
+            'grasp/pose', 'grasp/pre_grasp_pose', 'grasp/base/pose', 'grasp/base/pre_grasp_pose')},
+        'fastdds_profile': os.environ.get('FASTRTPS_DEFAULT_PROFILES_FILE', ''),
+        'ros_domain_id': os.environ.get('ROS_DOMAIN_ID', '0'),
+    }
+
+
+def run(args) -> int:
+    from deepgrasp_ros.nodes.common import use_loopback_defaults
+    from deepgrasp_ros.nodes.suite import role_class, suite_roles
+
+    check_source(args.source)
+    if args.rate is not None and args.rate <= 0:
+        raise InputError(f'--rate must be positive, got {args.rate}')
+    if args.duration is not None and args.duration <= 0:
+        raise InputError(f'--duration must be positive, got {args.duration}')
+    extra = ros_arguments(args)
+    use_loopback_defaults()
+    roles = [role for role in suite_roles(args.source, not args.no_fake_robot) if role_class(role) is not None]
+    summary = interface_summary(args.namespace, roles)
+    summary.update({'robot': args.robot, 'source': args.source, 'mode': 'processes' if args.processes else
+                    'one process'})
+    if args.json:
+        with open(args.json, 'w', encoding='utf-8') as handle:
+            json.dump(summary, handle, indent=2)
+    print(f'deepgrasp run: {args.robot}, source {args.source}, nodes {", ".join(summary["nodes"])}; '
+          f'call {summary["services"]["detect_grasp"]} (Ctrl-C to stop)', flush=True)
+    if args.processes:
+        return run_processes(args, roles, extra)
+    return run_in_process(args, roles, extra)
+
+
+def run_in_process(args, roles: list[str], extra: list[str]) -> int:
+    import rclpy
+
+    from deepgrasp_ros.nodes.suite import build_suite, spin_suite
+
+    overrides = {'fake_camera': {'rate': args.rate}} if args.rate is not None else {}
+    rclpy.init(args=['deepgrasp-run', *extra])
+    try:
+        nodes = build_suite(args.robot, args.source, args.namespace, roles=roles, overrides=overrides,
+                            log=lambda line: print(line, flush=True))
+        spin_suite(nodes, duration_s=args.duration)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        rclpy.try_shutdown()
+    print('deepgrasp run: stopped', flush=True)
+    return 0
+
+
+def node_command(role: str, args, extra: list[str]) -> list[str]:
+    """The console-script command line of one role (as `ros2 run deepgrasp_ros <role>` would run it)."""
+    from deepgrasp_ros.nodes.suite import ROLE_CLASSES, role_parameters
+
+    command = [sys.executable, '-m', SCRIPT_MODULES[role], '--ros-args', '-r', f'__ns:=/{args.namespace.strip("/")}',
+               '-r', f'__node:={ROLE_CLASSES[role][2]}']
+    parameters = role_parameters(role, args.robot, args.source)
+    if role == 'fake_camera' and args.rate is not None:
+        parameters['rate'] = float(args.rate)
+    for name, value in parameters.items():
+        command += ['-p', f'{name}:={value}']
+    if extra:
+        command += extra[1:]  # already behind our own --ros-args
+    return command
+
+
+def run_processes(args, roles: list[str], extra: list[str]) -> int:
+    processes = [subprocess.Popen(node_command(role, args, extra), env=os.environ.copy()) for role in roles]
+    deadline = None if args.duration is None else time.monotonic() + args.duration
+    status = 0
+    try:
+        while deadline is None or time.monotonic() < deadline:
+            failed = [(role, p.returncode) for role, p in zip(roles, processes) if p.poll() is not None]
+            if failed:
+                print(f'deepgrasp run: node {failed[0][0]} exited with status {failed[0][1]}; stopping the others',
+                      file=sys.stderr, flush=True)
+                status = 1
+                break
+            time.sleep(0.2)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        for process in processes:
+            if process.poll() is None:
+                process.send_signal(signal.SIGINT)
+        for process in processes:
+            try:
+                process.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                process.kill()
+                process.wait()
+    print('deepgrasp run: stopped', flush=True)
+    return status

@@ -1,0 +1,93 @@
+"""Grasp-pose node: turns each `grasp/rectangle` into `grasp/pose` and `grasp/pre_grasp_pose` (PoseStamped).
+
+The rectangle's stamp selects the depth image and camera info it was detected on (kept in a short queue), so the
+pose is computed on exactly that frame and stamped with the image's stamp and frame id. With `publish_base_frame`
+the same poses are also published in the robot base frame on `grasp/base/pose` and `grasp/base/pre_grasp_pose`,
+through the fixed camera-to-base extrinsic of the robot profile (config/robots.yaml; no tf2 on PyPI).
+All outputs are reliable and latched. The algorithm is core/grasp_pose.py.
+"""
+from __future__ import annotations
+
+import traceback
+
+from geometry_msgs.msg import PolygonStamped, PoseStamped
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.node import Node
+
+from deepgrasp_ros.errors import InputError
+from deepgrasp_ros.nodes import common
+
+PARAMETERS = {
+    'robot': 'robot profile (config/robots.yaml): base frame and camera-to-base extrinsic',
+    'base_frame': 'frame id of the base-frame poses; empty = the robot model\'s base frame',
+    'publish_base_frame': 'also publish grasp/base/pose and grasp/base/pre_grasp_pose in the robot base frame',
+    'pre_grasp_distance': 'metres back along the approach direction for the pre-grasp pose',
+    'slop': 'seconds within which the rectangle stamp matches a depth / camera info stamp',
+    'queue_size': 'newest depth / camera info messages kept for matching by stamp',
+}
+
+
+class GraspPoseNode(Node):
+    """Rectangle (pixels) + depth + intrinsics -> gripper poses in the camera and base frames."""
+
+    def __init__(self, node_name: str = 'grasp_pose', **kwargs):
+        super().__init__(node_name, **kwargs)
+        self.settings = common.declare_parameters(self, PARAMETERS, config_node_name='grasp_pose')
+        s = self.settings
+        self.base_T_camera, base_frame = common.robot_base(s['robot'])
+        self.base_frame = s['base_frame'] or base_frame
+        self.inputs = common.CameraInputs(self, ('depth', 'info'), slop_s=s['slop'], queue_size=s['queue_size'],
+                                          callback_group=ReentrantCallbackGroup())
+        self.pose_publishers = {
+            'pose': self.create_publisher(PoseStamped, 'grasp/pose', common.RESULT_QOS),
+            'pre_grasp_pose': self.create_publisher(PoseStamped, 'grasp/pre_grasp_pose', common.RESULT_QOS),
+        }
+        if s['publish_base_frame']:
+            self.pose_publishers['base_pose'] = self.create_publisher(PoseStamped, 'grasp/base/pose', common.RESULT_QOS)
+            self.pose_publishers['base_pre_grasp_pose'] = self.create_publisher(
+                PoseStamped, 'grasp/base/pre_grasp_pose', common.RESULT_QOS)
+        self.subscription = self.create_subscription(PolygonStamped, 'grasp/rectangle', self._on_rectangle,
+                                                     common.RESULT_QOS,
+                                                     callback_group=MutuallyExclusiveCallbackGroup())
+        self.published = 0
+        self.refused = 0
+        self._log_once = common.OnceEvery(5.0)
+        self.get_logger().info(f'ready: base frame {self.base_frame!r}, robot profile {s["robot"]!r}')
+
+    def _on_rectangle(self, msg: PolygonStamped) -> None:
+        try:
+            self.publish_pose(msg)
+        except InputError as error:
+            self.refused += 1
+            self._log_once(self.get_logger().warning, f'grasp pose not published: {error}')
+        except Exception:  # keep running on a bug; the trace goes to the log
+            self.refused += 1
+            self.get_logger().error(f'grasp pose failed: {traceback.format_exc()}')
+
+    def publish_pose(self, msg: PolygonStamped) -> dict[str, PoseStamped]:
+        """Compute and publish the poses for one rectangle message (raises InputError with the reason)."""
+        from deepgrasp_ros.core.grasp_pose import grasp_pose_from_rectangle
+
+        corners = common.polygon_to_corners(msg)
+        matched = self.inputs.messages_at(common.stamp_to_seconds(msg.header.stamp))
+        frame = common.decode_frame(matched, min_valid_depth=0.0, topics=self.inputs.topics)
+        pose = grasp_pose_from_rectangle(corners, frame.depth, frame.intrinsics,
+                                         pre_grasp_distance=self.settings['pre_grasp_distance'])
+        # stamp and frame of the image the rectangle was found in (the depth header matches the rectangle's)
+        header = common.copy_header(msg.header)
+        if not header.frame_id:
+            header.frame_id = frame.header.frame_id
+        messages = common.grasp_pose_messages(
+            pose, header, self.base_T_camera if self.settings['publish_base_frame'] else None, self.base_frame)
+        for name, message in messages.items():
+            self.pose_publishers[name].publish(message)
+        self.published += 1
+        return messages
+
+
+def main(args=None) -> int:
+    return common.run_node(GraspPoseNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,126 @@
+"""Segmentation and grasp-pose nodes over real DDS: outputs carry the frame's stamp, bad input publishes nothing."""
+import numpy as np
+import pytest
+
+pytest.importorskip('rclpy')
+
+from geometry_msgs.msg import PolygonStamped, PoseStamped  # noqa: E402
+from sensor_msgs.msg import Image  # noqa: E402
+
+from deepgrasp_ros.core.rectangles import rectangle_corners  # noqa: E402
+from deepgrasp_ros.nodes import common  # noqa: E402
+from test_nodes_graph import NAMESPACE, GraphProbe, NodeProcess, frame_messages, node_command  # noqa: E402
+
+CAPTURE = f'/{NAMESPACE}/segmentation/capture_background'
+
+
+@pytest.fixture
+def graph(tmp_path):
+    processes = []
+    probe = GraphProbe(name='seg_pose_probe')
+
+    def start(module, parameters=None):
+        process = NodeProcess(node_command(module, parameters), tmp_path / f'{module.split(".")[-1]}.log')
+        processes.append(process)
+        return process
+
+    try:
+        yield start, probe
+    finally:
+        probe.close()
+        for process in processes:
+            process.kill()
+
+
+def stream(probe, seconds, **frame_kwargs):
+    """Publish fresh frames at about 15 Hz for `seconds`; returns the last info message."""
+    info = None
+    end = probe.now() + seconds
+    while probe.now() < end:
+        color, depth, info = frame_messages(probe.now(), **frame_kwargs)
+        probe.publish_frame(color, depth, info)
+        probe.spin(1 / 15)
+    return info
+
+
+def test_segmentation_masks_the_box_and_refuses_bad_frames(graph):
+    start, probe = graph
+    node = start('deepgrasp_ros.nodes.segmentation', {'rate': 5.0})
+    masks = probe.listen(f'/{NAMESPACE}/objects/mask', Image)
+    assert probe.wait_for_subscribers(60.0), node.log()
+
+    # plane fit (no background yet): the box in the middle is object 1, the table is 0
+    stream(probe, 2.0)
+    assert probe.spin_until(lambda: masks, 10.0), node.log()
+    mask_msg = masks[-1][1]
+    labels = common.image_to_mask(mask_msg)
+    assert labels[240, 320] == 1 and labels[20, 20] == 0 and labels[460, 620] == 0
+    assert mask_msg.header.frame_id == 'camera_optical'
+
+    # an unsupported colour encoding: nothing published, the node keeps running, capture says why
+    first_bad = probe.now()
+    end = first_bad + 1.0
+    while probe.now() < end:
+        color, depth, info = frame_messages(probe.now())
+        color.encoding = 'mono16'
+        probe.publish_frame(color, depth, info)
+        probe.spin(1 / 15)
+    probe.spin(0.5)
+    assert node.alive(), node.log()
+    assert all(common.stamp_to_seconds(m.header.stamp) < first_bad for _, m in masks), 'mask of a bad frame'
+    response = probe.call(CAPTURE)
+    assert response is not None and not response.success
+    assert "encoding 'mono16' is not supported" in response.message
+
+    # all-NaN depth: refused the same way
+    first_bad = probe.now()
+    stream(probe, 0.5, depth=np.full((480, 640), np.nan, np.float32))
+    response = probe.call(CAPTURE)
+    assert not response.success and 'no usable depth' in response.message
+    assert all(common.stamp_to_seconds(m.header.stamp) < first_bad for _, m in masks), 'mask of a bad frame'
+
+    # an empty table as background, then the box again: segmented by background subtraction
+    empty_depth = np.full((480, 640), 0.80, np.float32)
+    empty_color = np.full((480, 640, 3), 235, np.uint8)
+    stream(probe, 0.7, color=empty_color, depth=empty_depth)
+    response = probe.call(CAPTURE)
+    assert response.success, response.message
+    assert 'background subtraction' in response.message
+    count = len(masks)
+    info = stream(probe, 2.0)
+    assert probe.spin_until(lambda: len(masks) > count, 10.0), node.log()
+    labels = common.image_to_mask(masks[-1][1])
+    assert labels[240, 320] == 1 and labels[20, 20] == 0
+    assert node.alive()
+
+
+def test_grasp_pose_uses_the_depth_of_the_rectangle_stamp(graph):
+    start, probe = graph
+    node = start('deepgrasp_ros.nodes.grasp_pose', {'robot': 'pr2'})
+    rectangles = probe.node.create_publisher(PolygonStamped, 'grasp/rectangle', common.RESULT_QOS)
+    poses = probe.listen(f'/{NAMESPACE}/grasp/pose', PoseStamped)
+    pre_grasps = probe.listen(f'/{NAMESPACE}/grasp/pre_grasp_pose', PoseStamped)
+    base_poses = probe.listen(f'/{NAMESPACE}/grasp/base/pose', PoseStamped)
+    assert probe.wait_for_subscribers(60.0, streams=('depth', 'info')), node.log()
+    assert probe.spin_until(lambda: rectangles.get_subscription_count() > 0, 30.0)
+
+    info = stream(probe, 1.0)
+    corners = rectangle_corners(320.0, 240.0, 0.0, 60.0, 20.0)  # across the box's short side
+
+    # a rectangle whose stamp matches no depth frame: refused, nothing published
+    stale = common.polygon_stamped(corners, common.make_header('camera_optical', 5.0))
+    rectangles.publish(stale)
+    probe.spin(1.0)
+    assert not poses and node.alive(), node.log()
+
+    rectangles.publish(common.polygon_stamped(corners, info.header))
+    assert probe.spin_until(lambda: poses and pre_grasps and base_poses, 10.0), node.log()
+    pose, pre_grasp, base = poses[-1][1], pre_grasps[-1][1], base_poses[-1][1]
+    assert pose.header.stamp == info.header.stamp and pose.header.frame_id == 'camera_optical'
+    assert pre_grasp.header.stamp == info.header.stamp
+    assert base.header.frame_id == 'base_footprint'
+    position, rotation = common.pose_to_arrays(pose)
+    pre_position, _ = common.pose_to_arrays(pre_grasp)
+    assert abs(position[2] - 0.76) < 0.03, 'the grasp point lies on the box top'
+    np.testing.assert_allclose(rotation[:, 0], [0, 0, 1], atol=0.1)  # approach: into the table, along +z
+    np.testing.assert_allclose(position - pre_position, 0.10 * rotation[:, 0], atol=1e-3)
