@@ -1,0 +1,241 @@
+"""A free-floating parallel-jaw gripper in pybullet, and the paper's physical success test.
+
+Gripper frame (the grasp frame of DESIGN.md section 3): origin at the tool centre point between the finger tips,
+x = approach (from the palm towards the finger tips, into the object), y = closing direction (the fingers move along
++-y), z = plate direction (along the finger plates). The palm sits behind the fingers at negative x.
+
+Settings (DESIGN.md section 6): baxter_wide opens 8 cm and closes to 4 cm, baxter_thin 4 -> 0 cm, pr2 8 -> 0 cm.
+
+Success test (the paper's): approach along the approach axis from 10 cm before the grasp, close, lift 30 cm, hold
+1 s; success if the object is still between the fingers and lifted.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from deepgrasp_ros.errors import InputError
+from deepgrasp_ros.sim.scene import PHYSICS_HZ
+
+
+@dataclass(frozen=True)
+class GripperSpec:
+    name: str
+    open_width_m: float
+    closed_width_m: float
+    finger_thickness_m: float = 0.01
+    finger_length_m: float = 0.05
+    max_insertion_m: float = 0.03      # how far past the seen surface the finger tips go (at most)
+    tip_clearance_m: float = 0.004     # finger tips stay this far above the table
+    grip_force_n: float = 40.0
+    friction: float = 0.9
+
+
+GRIPPER_SETTINGS = {
+    'baxter_wide': GripperSpec('baxter_wide', 0.08, 0.04),
+    'baxter_thin': GripperSpec('baxter_thin', 0.04, 0.0),
+    'pr2': GripperSpec('pr2', 0.08, 0.0),
+}
+
+
+def gripper_spec(setting: str | GripperSpec) -> GripperSpec:
+    if isinstance(setting, GripperSpec):
+        return setting
+    try:
+        return GRIPPER_SETTINGS[setting]
+    except KeyError:
+        raise InputError(f'unknown gripper setting {setting!r}: use one of {", ".join(GRIPPER_SETTINGS)}') from None
+
+
+def quaternion_from_rotation(rotation: np.ndarray) -> list[float]:
+    """(x, y, z, w) quaternion of a rotation matrix."""
+    m = np.asarray(rotation, dtype=np.float64)
+    trace = m[0, 0] + m[1, 1] + m[2, 2]
+    if trace > 0:
+        s = 0.5 / math.sqrt(trace + 1.0)
+        q = [(m[2, 1] - m[1, 2]) * s, (m[0, 2] - m[2, 0]) * s, (m[1, 0] - m[0, 1]) * s, 0.25 / s]
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
+        q = [0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s]
+    elif m[1, 1] > m[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
+        q = [(m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s]
+    else:
+        s = 2.0 * math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
+        q = [(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s]
+    q = np.asarray(q)
+    return (q / np.linalg.norm(q)).tolist()
+
+
+class ParallelJawGripper:
+    """Kinematically driven palm (a fixed constraint that follows set_pose/move_to) with two force-limited fingers.
+
+    The fake robot drives it with set_pose / move_to, set_opening, close and step; object_lifted and
+    object_between_fingers read the outcome.
+    """
+
+    def __init__(self, client, setting: str | GripperSpec = 'pr2', plate_length_m: float = 0.02,
+                 position=(0.0, 0.0, 1.0), rotation=None):
+        self.client = client
+        self.spec = gripper_spec(setting)
+        self.plate_length_m = float(plate_length_m)
+        spec = self.spec
+        t, length, half_plate = spec.finger_thickness_m, spec.finger_length_m, 0.5 * self.plate_length_m
+        half_span = 0.5 * spec.open_width_m + t
+        palm_col = client.createCollisionShape(client.GEOM_BOX, halfExtents=[0.01, half_span, max(half_plate, 0.01)],
+                                               collisionFramePosition=[-length - 0.01, 0.0, 0.0])
+        palm_vis = client.createVisualShape(client.GEOM_BOX, halfExtents=[0.01, half_span, max(half_plate, 0.01)],
+                                            visualFramePosition=[-length - 0.01, 0.0, 0.0],
+                                            rgbaColor=[0.2, 0.2, 0.22, 1.0])
+        finger_half = [0.5 * length, 0.5 * t, half_plate]
+        finger_col = client.createCollisionShape(client.GEOM_BOX, halfExtents=finger_half,
+                                                 collisionFramePosition=[-0.5 * length, 0.0, 0.0])
+        finger_vis = client.createVisualShape(client.GEOM_BOX, halfExtents=finger_half,
+                                              visualFramePosition=[-0.5 * length, 0.0, 0.0],
+                                              rgbaColor=[0.3, 0.3, 0.32, 1.0])
+        # finger link frames sit at the fully open position, their inner faces at +-open/2; joints move inwards
+        offset = 0.5 * spec.open_width_m + 0.5 * t
+        rotation = np.eye(3) if rotation is None else np.asarray(rotation, dtype=np.float64)
+        self.body = client.createMultiBody(
+            baseMass=0.5, baseCollisionShapeIndex=palm_col, baseVisualShapeIndex=palm_vis,
+            basePosition=list(map(float, position)), baseOrientation=quaternion_from_rotation(rotation),
+            linkMasses=[0.05, 0.05], linkCollisionShapeIndices=[finger_col, finger_col],
+            linkVisualShapeIndices=[finger_vis, finger_vis],
+            linkPositions=[[0.0, -offset, 0.0], [0.0, offset, 0.0]], linkOrientations=[[0, 0, 0, 1], [0, 0, 0, 1]],
+            linkInertialFramePositions=[[-0.5 * length, 0, 0], [-0.5 * length, 0, 0]],
+            linkInertialFrameOrientations=[[0, 0, 0, 1], [0, 0, 0, 1]], linkParentIndices=[0, 0],
+            linkJointTypes=[client.JOINT_PRISMATIC, client.JOINT_PRISMATIC],
+            linkJointAxis=[[0.0, 1.0, 0.0], [0.0, -1.0, 0.0]])
+        self.max_travel = 0.5 * (spec.open_width_m - spec.closed_width_m)
+        for link in (-1, 0, 1):
+            client.changeDynamics(self.body, link, lateralFriction=spec.friction, spinningFriction=0.01,
+                                  linearDamping=0.0, angularDamping=0.0)
+        for joint in (0, 1):
+            client.changeDynamics(self.body, joint, jointLowerLimit=0.0, jointUpperLimit=self.max_travel)
+        self.constraint = client.createConstraint(self.body, -1, -1, -1, client.JOINT_FIXED, [0, 0, 0], [0, 0, 0],
+                                                  list(map(float, position)),
+                                                  childFrameOrientation=quaternion_from_rotation(rotation))
+        self.position = np.asarray(position, dtype=np.float64)
+        self.rotation = rotation
+        self._finger_target = 0.0
+        self.set_opening(spec.open_width_m)
+
+    # --- kinematic API (the fake robot drives these) -------------------------------------------------------------
+    def set_pose(self, position, rotation) -> None:
+        """Teleport the gripper (no physics in between): use before contact, e.g. at the pre-grasp pose."""
+        self.position = np.asarray(position, dtype=np.float64)
+        self.rotation = np.asarray(rotation, dtype=np.float64)
+        quat = quaternion_from_rotation(self.rotation)
+        self.client.resetBasePositionAndOrientation(self.body, self.position.tolist(), quat)
+        self.client.resetBaseVelocity(self.body, [0, 0, 0], [0, 0, 0])
+        self.client.changeConstraint(self.constraint, self.position.tolist(), quat, maxForce=2000.0)
+
+    def set_opening(self, width_m: float, instant: bool = True) -> None:
+        """Open the fingers to width_m (clipped to the setting's range); instant=True teleports them."""
+        width = float(np.clip(width_m, self.spec.closed_width_m, self.spec.open_width_m))
+        travel = 0.5 * (self.spec.open_width_m - width)
+        self._finger_target = travel
+        for joint in (0, 1):
+            if instant:
+                self.client.resetJointState(self.body, joint, travel, 0.0)
+            self.client.setJointMotorControl2(self.body, joint, self.client.POSITION_CONTROL, targetPosition=travel,
+                                              force=200.0, maxVelocity=0.2)
+
+    def close(self, force_n: float | None = None) -> None:
+        """Start closing with the setting's grip force (fingers stop on the object or at the closed width)."""
+        force = self.spec.grip_force_n if force_n is None else force_n
+        for joint in (0, 1):
+            self.client.setJointMotorControl2(self.body, joint, self.client.POSITION_CONTROL,
+                                              targetPosition=self.max_travel, force=force, maxVelocity=0.15)
+
+    def move_to(self, position, rotation=None, duration_s: float = 0.5) -> None:
+        """Move the palm in a straight line (constraint target interpolated), stepping physics meanwhile."""
+        rotation = self.rotation if rotation is None else np.asarray(rotation, dtype=np.float64)
+        start, goal = self.position.copy(), np.asarray(position, dtype=np.float64)
+        quat = quaternion_from_rotation(rotation)
+        steps = max(1, int(duration_s * PHYSICS_HZ))
+        for i in range(1, steps + 1):
+            target = start + (goal - start) * (i / steps)
+            self.client.changeConstraint(self.constraint, target.tolist(), quat, maxForce=2000.0)
+            self.client.stepSimulation()
+        self.position, self.rotation = goal, rotation
+
+    def step(self, n: int = 1) -> None:
+        for _ in range(int(n)):
+            self.client.stepSimulation()
+
+    def opening(self) -> float:
+        travel = [self.client.getJointState(self.body, joint)[0] for joint in (0, 1)]
+        return float(self.spec.open_width_m - sum(travel))
+
+    def tcp_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        position, quat = self.client.getBasePositionAndOrientation(self.body)
+        rotation = np.asarray(self.client.getMatrixFromQuaternion(quat)).reshape(3, 3)
+        return np.asarray(position), rotation
+
+    def fingers_touching(self, body: int) -> tuple[bool, bool]:
+        """Whether each finger (left -y, right +y) is in contact with `body`."""
+        return tuple(bool(self.client.getContactPoints(self.body, body, linkIndexA=link)) for link in (0, 1))
+
+    def object_between_fingers(self, body: int) -> bool:
+        """The object's centre lies between the plates (in the gripper frame) and both fingers touch it."""
+        position, _ = self.client.getBasePositionAndOrientation(body)
+        tcp, rotation = self.tcp_pose()
+        local = rotation.T @ (np.asarray(position) - tcp)
+        inside = abs(local[1]) < 0.5 * self.spec.open_width_m + 0.02 and -self.spec.finger_length_m - 0.08 < local[0] < 0.08
+        return inside and all(self.fingers_touching(body))
+
+    def object_lifted(self, body: int, initial_z: float, min_rise_m: float = 0.15) -> bool:
+        position, _ = self.client.getBasePositionAndOrientation(body)
+        return position[2] - initial_z > min_rise_m
+
+    def remove(self) -> None:
+        self.client.removeConstraint(self.constraint)
+        self.client.removeBody(self.body)
+
+
+@dataclass
+class GraspOutcome:
+    success: bool
+    reason: str
+    rise_m: float
+
+
+def execute_grasp(client, spec: GripperSpec, position, rotation, opening_m: float, plate_length_m: float,
+                  target_body: int, pre_grasp_distance_m: float = 0.10, lift_m: float = 0.30,
+                  hold_s: float = 1.0) -> GraspOutcome:
+    """The paper's physical test: approach along x, close, lift 30 cm, hold 1 s; the world state is changed.
+
+    position is where the tool centre point (between the finger tips) ends up; rotation has columns approach,
+    closing, plate (world frame).
+    """
+    rotation = np.asarray(rotation, dtype=np.float64)
+    position = np.asarray(position, dtype=np.float64)
+    approach = rotation[:, 0]
+    start = position - pre_grasp_distance_m * approach
+    initial_z = client.getBasePositionAndOrientation(target_body)[0][2]
+    gripper = ParallelJawGripper(client, spec, plate_length_m=plate_length_m, position=start, rotation=rotation)
+    try:
+        gripper.set_opening(opening_m)
+        if client.getClosestPoints(gripper.body, target_body, 0.0) and \
+                min(c[8] for c in client.getClosestPoints(gripper.body, target_body, 0.0)) < -0.002:
+            return GraspOutcome(False, 'gripper starts inside the object', 0.0)
+        gripper.move_to(position, duration_s=0.5)
+        gripper.step(int(0.1 * PHYSICS_HZ))
+        gripper.close()
+        gripper.step(int(0.5 * PHYSICS_HZ))
+        if not any(gripper.fingers_touching(target_body)):
+            return GraspOutcome(False, 'fingers closed without touching the object', 0.0)
+        gripper.move_to(position + np.array([0.0, 0.0, lift_m]), duration_s=1.0)
+        gripper.step(int(hold_s * PHYSICS_HZ))
+        rise = client.getBasePositionAndOrientation(target_body)[0][2] - initial_z
+        if not gripper.object_between_fingers(target_body):
+            return GraspOutcome(False, 'object not between the fingers after the hold', float(rise))
+        if not gripper.object_lifted(target_body, initial_z, min_rise_m=0.5 * lift_m):
+            return GraspOutcome(False, 'object not lifted', float(rise))
+        return GraspOutcome(True, 'held', float(rise))
+    finally:
+        gripper.remove()
+

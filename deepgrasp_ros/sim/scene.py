@@ -1,0 +1,128 @@
+"""Table-top scene: a white table, objects rescaled to graspable sizes, dropped and settled by physics.
+
+World frame: z up, the table top is the plane z = TABLE_HEIGHT_M, the scene is centred on the world origin.
+"""
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from deepgrasp_ros.sim.objects import (ObjectSpec, catalogue, graspable_scale, mesh_extents, pybullet_data_path,
+                                       random_color)
+
+TABLE_HEIGHT_M = 0.0
+TABLE_HALF_SIZE_M = (1.2, 1.2, 0.04)
+TABLE_COLOR = (0.93, 0.93, 0.91, 1.0)     # white table, like the Cornell set-up
+FLOOR_COLOR = (0.45, 0.42, 0.40, 1.0)
+OBJECT_FRICTION = 0.9
+PHYSICS_HZ = 240.0
+
+
+@dataclass
+class PlacedObject:
+    """An object in the scene (what pcdNNNNmeta.json records)."""
+
+    body_id: int
+    spec: ObjectSpec
+    scale: float
+    color: tuple[float, float, float, float]
+    mass: float
+    label: int                                       # index in the label mask, 1-based
+    position: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    orientation_xyzw: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, 0.0, 1.0]))
+
+    def as_dict(self) -> dict:
+        return {'id': int(self.spec.object_id), 'name': self.spec.name, 'urdf': self.spec.urdf,
+                'scale': float(self.scale), 'mass': float(self.mass), 'color': [float(c) for c in self.color],
+                'position': [float(x) for x in self.position],
+                'orientation_xyzw': [float(x) for x in self.orientation_xyzw], 'label': int(self.label)}
+
+
+def connect():
+    """A private pybullet DIRECT client (several worlds can live in one process)."""
+    import pybullet
+    from pybullet_utils import bullet_client
+    return bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
+
+
+def reset_world(client) -> tuple[int, int]:
+    """Empty the simulation and build floor and table: (table_body, floor_body)."""
+    client.resetSimulation()
+    client.setGravity(0.0, 0.0, -9.81)
+    client.setTimeStep(1.0 / PHYSICS_HZ)
+    client.setPhysicsEngineParameter(numSolverIterations=80, enableConeFriction=1)
+    half = TABLE_HALF_SIZE_M
+    table_col = client.createCollisionShape(client.GEOM_BOX, halfExtents=half)
+    table_vis = client.createVisualShape(client.GEOM_BOX, halfExtents=half, rgbaColor=TABLE_COLOR,
+                                         specularColor=[0.1, 0.1, 0.1])
+    table = client.createMultiBody(0.0, table_col, table_vis, basePosition=[0.0, 0.0, TABLE_HEIGHT_M - half[2]])
+    floor_half = (6.0, 6.0, 0.01)
+    floor_vis = client.createVisualShape(client.GEOM_BOX, halfExtents=floor_half, rgbaColor=FLOOR_COLOR)
+    floor = client.createMultiBody(0.0, -1, floor_vis, basePosition=[0.0, 0.0, TABLE_HEIGHT_M - 0.75])
+    client.changeDynamics(table, -1, lateralFriction=OBJECT_FRICTION)
+    return table, floor
+
+
+def add_object(client, spec: ObjectSpec, scale: float, color, position, orientation_xyzw, label: int,
+               density: float = 400.0) -> PlacedObject:
+    """Create one object body (mesh from pybullet_data, rescaled) at a pose."""
+    root = pybullet_data_path()
+    mesh_scale = [float(scale * s) for s in spec.base_scale]
+    col = client.createCollisionShape(client.GEOM_MESH, fileName=os.path.join(root, spec.collision_mesh),
+                                      meshScale=mesh_scale)
+    vis = client.createVisualShape(client.GEOM_MESH, fileName=os.path.join(root, spec.visual_mesh),
+                                   meshScale=mesh_scale, rgbaColor=list(color), specularColor=[0.2, 0.2, 0.2])
+    extents = mesh_extents(spec.object_id) * scale
+    # mass from the bounding box at a light-plastic density (half the box is material), kept in a graspable range
+    mass = float(np.clip(0.5 * density * float(np.prod(extents)), 0.03, 0.4))
+    body = client.createMultiBody(mass, col, vis, basePosition=list(map(float, position)),
+                                  baseOrientation=list(map(float, orientation_xyzw)))
+    client.changeDynamics(body, -1, lateralFriction=OBJECT_FRICTION, spinningFriction=0.002,
+                          rollingFriction=0.0005, restitution=0.0)
+    return PlacedObject(body, spec, scale, tuple(color), mass, label)
+
+
+def random_quaternion(rng: np.random.Generator) -> np.ndarray:
+    q = rng.normal(size=4)
+    return q / np.linalg.norm(q)
+
+
+def drop_objects(client, object_ids: list[int], rng: np.random.Generator, scales: list[float] | None = None,
+                 colors: list | None = None, spread_m: float = 0.12) -> list[PlacedObject]:
+    """Drop objects from a random orientation onto the table centre and let physics settle them."""
+    specs = catalogue()
+    placed = []
+    for index, object_id in enumerate(object_ids):
+        spec = specs[object_id]
+        scale = scales[index] if scales is not None else graspable_scale(object_id, rng)
+        color = colors[index] if colors is not None else random_color(rng)
+        radius = 0.0 if len(object_ids) == 1 else spread_m * math.sqrt(rng.uniform(0.15, 1.0))
+        angle = rng.uniform(-math.pi, math.pi)
+        height = float(np.max(mesh_extents(object_id)) * scale) * 0.75 + 0.01 + 0.12 * index
+        position = [radius * math.cos(angle) + rng.normal(0, 0.01), radius * math.sin(angle) + rng.normal(0, 0.01),
+                    TABLE_HEIGHT_M + height]
+        placed.append(add_object(client, spec, scale, color, position, random_quaternion(rng), index + 1))
+    settle(client, [p.body_id for p in placed])
+    for item in placed:
+        position, orientation = client.getBasePositionAndOrientation(item.body_id)
+        item.position, item.orientation_xyzw = np.array(position), np.array(orientation)
+    return placed
+
+
+def settle(client, bodies: list[int], max_seconds: float = 3.0, still_speed: float = 0.004) -> None:
+    """Step until every body is nearly at rest (or max_seconds): objects end in a physically stable pose."""
+    steps_still = 0
+    for _ in range(int(max_seconds * PHYSICS_HZ)):
+        client.stepSimulation()
+        speeds = []
+        for body in bodies:
+            linear, angular = client.getBaseVelocity(body)
+            speeds.append(max(np.linalg.norm(linear), 0.05 * np.linalg.norm(angular)))
+        steps_still = steps_still + 1 if max(speeds, default=0.0) < still_speed else 0
+        if steps_still >= 24:
+            break
+    for body in bodies:  # start every later physics step (grasps) from rest
+        client.resetBaseVelocity(body, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
