@@ -224,10 +224,14 @@ DETECT = f'/{NAMESPACE}/detection/detect_grasp'
 
 @pytest.fixture(scope='module')
 def detection_graph(tmp_path_factory):
-    """A detection node process (segmenting by itself, 0.5 s stale limit via -p) and a probe; always killed."""
+    """A detection node process and a probe; always killed.
+
+    Overrides by `--ros-args -p`: it segments by itself, refuses frames older than 0.5 s, and runs the chance
+    baseline (these tests are about the node's input handling; the e2e tests run the shipped model).
+    """
     log_dir = tmp_path_factory.mktemp('detection_node')
     node = NodeProcess(node_command('deepgrasp_ros.nodes.detection',
-                                    {'use_mask_topic': 'false', 'max_frame_age': '0.5'}),
+                                    {'use_mask_topic': 'false', 'max_frame_age': '0.5', 'mode': 'chance'}),
                        log_dir / 'detection.log')
     probe = GraphProbe(name='bad_input_probe')
     rectangles = probe.listen(f'/{NAMESPACE}/grasp/rectangle', PolygonStamped)

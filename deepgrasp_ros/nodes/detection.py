@@ -29,6 +29,7 @@ PARAMETERS = {
     'model': 'model directory, or "default" for the shipped model',
     'robot': 'robot profile (config/robots.yaml) whose detection search profile and extrinsics are used',
     'profile': 'detection search profile of config/detector.yaml; empty = the robot profile\'s',
+    'mode': 'cascade (the paper\'s two-stage search) | exhaustive | single_small | chance (the baseline, no model)',
     'top_k': 'rectangles kept, best first: drawn in the debug image and tried in turn for a grasp pose',
     'use_mask_topic': 'use objects/mask from the segmentation node (false: the detector segments the frame)',
     'slop': 'seconds within which colour, depth, camera info and mask stamps count as one frame',
@@ -53,7 +54,11 @@ class DetectionNode(Node):
             from deepgrasp_ros.core.detector import load_detector
             from deepgrasp_ros.core.robot_profiles import load_robot_profile
             profile = s['profile'] or load_robot_profile(s['robot']).detection_profile
-            detector = load_detector(s['model'], profile=profile)
+            if s['mode'] == 'chance':  # the chance baseline scores candidates at random and needs no model
+                from deepgrasp_ros.core.detector import GraspDetector
+                detector = GraspDetector(None, profile=profile, mode='chance')
+            else:
+                detector = load_detector(s['model'], profile=profile, mode=s['mode'])
         self.detector = detector
         streams = ('color', 'depth', 'info', 'mask') if s['use_mask_topic'] else ('color', 'depth', 'info')
         self.inputs = common.CameraInputs(self, streams, slop_s=s['slop'], queue_size=s['queue_size'],
@@ -99,7 +104,7 @@ class DetectionNode(Node):
             if not np.any(frame.labels):
                 raise InputError('no object: the segmentation found nothing on the table in the newest frame '
                                  '(put an object down, or capture the background of the empty table first)')
-            mask = frame.labels > 0
+            mask = frame.labels == 1  # the largest object (labels are sorted by size), as the paper grasps one
         result = self.detector.detect(frame.color, frame.depth, mask=mask, intrinsics=frame.intrinsics,
                                       top_k=s['top_k'])
         detected = time.perf_counter()
@@ -155,8 +160,12 @@ class DetectionNode(Node):
     def _publish_debug(self, frame: common.CameraFrame, rectangles: list, chosen: int) -> None:
         if self.debug_pub.get_subscription_count() == 0:
             return  # drawing costs a few ms: only for a viewer
-        from deepgrasp_ros.core.drawing import draw_detections
-        image = draw_detections(frame.color, rectangles, best=chosen)
+        from deepgrasp_ros.core.drawing import GREEN, YELLOW, draw_rectangle
+        image = np.array(frame.color, copy=True)
+        for index, corners in enumerate(rectangles):
+            if index != chosen:
+                draw_rectangle(image, corners, YELLOW, thickness=1)
+        draw_rectangle(image, rectangles[chosen], GREEN, thickness=2, plate_thickness=4)
         self.debug_pub.publish(common.color_to_image(image, frame.header))
 
 
