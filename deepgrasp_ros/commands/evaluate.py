@@ -1,0 +1,169 @@
+"""`deepgrasp evaluate`: recognition (and detection) accuracy of a model, or k-fold cross-validation per variant."""
+from __future__ import annotations
+
+import argparse
+
+HELP = 'evaluate a model on a dataset, or cross-validate the training recipe (paper Tables I-III)'
+DESCRIPTION = """\
+Two modes (DESIGN.md section 8):
+
+  deepgrasp evaluate --data DIR --model MODEL_DIR|default --json OUT
+      Recognition accuracy of the model's large and small networks on every labelled rectangle of DIR, and
+      detection (rectangle and point metrics of the top-ranked rectangle per image) with the cascade detector.
+
+  deepgrasp evaluate --data DIR --cv 5 --split image|object [--variants full,l1_only,...] --json OUT
+      Train and test per fold: a separate validation set of whole objects/images (about --val-rectangles
+      rectangles, not in any fold) is taken out first and chooses the fine-tuning epoch per fold; the rest is split
+      into k folds (object-wise: all images of an object in one fold). One large network per fold and variant.
+      Prints and stores Markdown tables in the layout of the paper's Tables I and II (and III with --detection).
+
+Recognition accuracy = fraction of rectangles whose sign of the network's logit matches the label. Fractions in
+the JSON are 0..1."""
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser('evaluate', help=HELP, description=DESCRIPTION,
+                                   formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument('--data', required=True, metavar='DIR', help='Cornell-layout dataset folder')
+    parser.add_argument('--model', metavar='MODEL_DIR', help="model folder or 'default' (evaluation mode)")
+    parser.add_argument('--cv', type=int, metavar='K', help='k-fold cross-validation instead of a fixed model')
+    parser.add_argument('--split', choices=('image', 'object'), default='object', help='CV split (object)')
+    parser.add_argument('--variants', default='full',
+                        help='comma-separated: full, l1_only, separate_modalities, no_mask_scaling, rgb_only, '
+                             'depth_only, normals_only, depth_normals, or "all" (default full)')
+    parser.add_argument('--folds', type=int, metavar='N', help='run only the first N folds (reported as such)')
+    parser.add_argument('--hidden', type=int, default=200, metavar='K', help='hidden units per layer in CV (200)')
+    parser.add_argument('--sae-iters', type=int, default=200, metavar='N', help='L-BFGS iterations per SAE (200)')
+    parser.add_argument('--epochs', type=int, default=15, help='fine-tuning epochs (15)')
+    parser.add_argument('--epoch-iters', type=int, default=10, metavar='N', help='L-BFGS iterations per epoch (10)')
+    parser.add_argument('--val-rectangles', type=int, default=300, metavar='N',
+                        help='size of the separate validation set in rectangles (300; 0 = none, no selection)')
+    parser.add_argument('--no-select-epoch', action='store_true',
+                        help='CV: keep the last epoch instead of choosing it on the validation set')
+    parser.add_argument('--seed', type=int, default=0, help='seed for folds, validation split, initialisation')
+    parser.add_argument('--profile', default='dataset', help='detection search profile (config/detector.yaml)')
+    parser.add_argument('--no-detection', action='store_true', help='model mode: recognition only')
+    parser.add_argument('--cache', metavar='NPZ', help='feature cache file (read if present, else written)')
+    parser.add_argument('--no-progress', action='store_true', help='no progress bars')
+    parser.add_argument('--json', metavar='PATH', help='write the results as JSON')
+    parser.add_argument('--markdown', metavar='PATH', help='also write the Markdown tables to this file')
+    parser.set_defaults(func=run)
+
+
+def _detection(model_dir, data, numbers, profile: str, progress: bool) -> dict | None:
+    """Detection metrics through the detection helper's evaluate_detection, when that module exists."""
+    import importlib
+    try:
+        metrics = importlib.import_module('deepgrasp_ros.core.detection_metrics')
+        detector_module = importlib.import_module('deepgrasp_ros.core.detector')
+    except ModuleNotFoundError as error:
+        return {'rectangle_metric': None, 'point_metric': None,
+                'note': f'detection not evaluated: {error.name} is not available in this build'}
+    from deepgrasp_ros.core.cornell import iterate_dataset
+    detector = detector_module.load_detector(model_dir, profile=profile)
+    samples = iterate_dataset(data, numbers)
+    result = metrics.evaluate_detection(detector, samples)
+    return _as_dict(result)
+
+
+def _as_dict(result) -> dict:
+    if isinstance(result, dict):
+        return result
+    if hasattr(result, 'as_dict'):
+        return result.as_dict()
+    if hasattr(result, '__dataclass_fields__'):
+        from dataclasses import asdict
+        return asdict(result)
+    return {'rectangle_metric': getattr(result, 'rectangle_metric', None),
+            'point_metric': getattr(result, 'point_metric', None)}
+
+
+def run(args) -> int:
+    import json
+    from pathlib import Path
+
+    import numpy as np
+
+    from deepgrasp_ros.core import recognition_eval as rec
+    from deepgrasp_ros.core.training import VARIANTS, TrainConfig, accuracy
+    from deepgrasp_ros.errors import InputError
+
+    if (args.model is None) == (args.cv is None):
+        raise InputError('give either --model MODEL_DIR|default (evaluate a model) or --cv K (cross-validate)')
+    data = Path(args.data)
+    progress = not args.no_progress
+    rects = rec.rectangles_cached(data, args.cache, progress)
+    result: dict = {'data': str(data.resolve()), 'images': len(rects.images), 'rectangles': len(rects),
+                    'positives': int(rects.labels.sum()), 'chance_recognition_accuracy': 0.5,
+                    'majority_class_accuracy': float(max(rects.labels.mean(), 1 - rects.labels.mean()))}
+    markdown = ''
+    if args.model is not None:
+        from deepgrasp_ros.core.networks import load_model
+        from deepgrasp_ros.resources import resolve_model_dir
+        model_dir = resolve_model_dir(args.model)
+        model = load_model(model_dir)
+        inputs = model.inputs(rects.batch)
+        large, small = accuracy(model.large.logits(inputs), rects.labels), accuracy(model.small.logits(inputs),
+                                                                                     rects.labels)
+        trained_on = set(model.manifest.get('data', {}).get('train_object_ids', []))
+        seen = sorted(set(rects.object_ids.values()) & trained_on)
+        result.update({'model': str(model_dir), 'recognition_accuracy': large,
+                       'recognition_accuracy_small': small, 'objects_also_in_training': seen})
+        result['detection'] = ({'rectangle_metric': None, 'point_metric': None, 'note': 'disabled (--no-detection)'}
+                               if args.no_detection else
+                               _detection(model_dir, data, rects.images, args.profile, progress))
+        det = result['detection']
+        print(f'recognition accuracy: large {100 * large:.1f}%, small {100 * small:.1f}% on {len(rects)} rectangles '
+              f'of {len(rects.images)} images')
+        if det.get('rectangle_metric') is not None:
+            print(f"detection: rectangle metric {100 * det['rectangle_metric']:.1f}%, "
+                  f"point metric {100 * det['point_metric']:.1f}%")
+        elif det.get('note'):
+            print(det['note'])
+        if seen:
+            print(f'warning: {len(seen)} object(s) of this dataset were in the model\'s training data')
+    else:
+        if args.cv < 2:
+            raise InputError(f'--cv must be at least 2, got {args.cv}')
+        names = list(VARIANTS) if args.variants.strip() == 'all' else [v.strip() for v in args.variants.split(',')
+                                                                       if v.strip()]
+        unknown = [v for v in names if v not in VARIANTS]
+        if unknown or not names:
+            raise InputError(f'--variants {args.variants!r}: unknown {unknown}; choose from {", ".join(VARIANTS)}')
+        config = TrainConfig(hidden=(args.hidden, args.hidden), sae_iterations=args.sae_iters, epochs=args.epochs,
+                             classifier_epochs=min(5, args.epochs - 1), iterations_per_epoch=args.epoch_iters,
+                             seed=args.seed,
+                             select_epoch_on_validation=not args.no_select_epoch and args.val_rectangles > 0)
+        cv = rec.cross_validate(rects, names, config, args.split, args.cv, args.seed, args.folds,
+                                args.val_rectangles, progress)
+        result['cv'] = cv
+        result['variants'] = {k: {'recognition_accuracy': v['recognition_accuracy'], 'std': v['std'],
+                                  'folds_run': len(v['folds']),
+                                  'mean_modes_used_pretrained': v['mean_modes_used_pretrained'],
+                                  'mean_modes_used_final': v['mean_modes_used_final']}
+                              for k, v in cv['variants'].items()}
+        main_variant = 'full' if 'full' in cv['variants'] else names[0]
+        result['recognition_accuracy'] = cv['variants'][main_variant]['recognition_accuracy']
+        # Deliberate gap: per-fold detection needs both networks per fold and the detector; run
+        # `deepgrasp evaluate --model` on a held-out dataset for detection numbers.
+        result['detection'] = {'rectangle_metric': None, 'point_metric': None,
+                               'note': 'cross-validation reports recognition only; use --model on a held-out '
+                                       'dataset for detection'}
+        markdown = rec.markdown_tables(cv)
+        print(markdown)
+    result['markdown'] = markdown
+    if args.markdown:
+        Path(args.markdown).write_text(markdown, encoding='utf-8')
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(result, indent=2, default=_json_default) + '\n', encoding='utf-8')
+    return 0
+
+
+def _json_default(value):
+    import numpy as np
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    raise TypeError(type(value).__name__)

@@ -1,0 +1,146 @@
+"""`deepgrasp train`: train the two-stage model (small 50-50 and large 200-200 networks) on a Cornell-layout folder."""
+from __future__ import annotations
+
+import argparse
+
+HELP = 'train both grasp networks (SAE pretraining + fine-tuning) on a dataset and write a model folder'
+DESCRIPTION = """\
+Train the paper's two networks on every labelled rectangle of a Cornell-layout dataset (real Cornell or
+`deepgrasp sim-dataset` output): whitening fitted on the training images, layer-1 sparse autoencoder with mask-based
+scaling and the multimodal group penalty, layer-2 sparse autoencoder, then L-BFGS fine-tuning (the original code's
+schedule: 200 SAE iterations per layer, 15 epochs x 10 iterations of which the first 5 train the classifier only).
+
+A validation split of whole objects (or images, --val-split image) is held out and its recognition accuracy written
+to the manifest. MODEL_DIR receives manifest.json (data recipe from DIR/dataset.json, seeds, object ids, hyper-
+parameters, training time, validation accuracy), preprocessor.npz, small.npz, large.npz (float16) and features.png
+(first-layer features, one row per hidden unit, channels depth Y U V nx ny nz).
+
+Writing into the shipped model folder (deepgrasp_ros/models/...) is refused when the data contains the reserved
+test objects 900..999."""
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser('train', help=HELP, description=DESCRIPTION,
+                                   formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument('--data', required=True, metavar='DIR', help='Cornell-layout dataset folder')
+    parser.add_argument('--out', required=True, metavar='MODEL_DIR', help='model folder to write')
+    parser.add_argument('--variant', default='full',
+                        help='full (default), l1_only, separate_modalities, no_mask_scaling, rgb_only, depth_only, '
+                             'normals_only, depth_normals')
+    parser.add_argument('--small', type=int, default=50, metavar='K', help='hidden units per layer, small net (50)')
+    parser.add_argument('--large', type=int, default=200, metavar='K', help='hidden units per layer, large net (200)')
+    parser.add_argument('--sae-iters', type=int, default=200, metavar='N', help='L-BFGS iterations per SAE layer (200)')
+    parser.add_argument('--epochs', type=int, default=15, help='fine-tuning epochs (15; the first 5 classifier-only)')
+    parser.add_argument('--epoch-iters', type=int, default=10, metavar='N', help='L-BFGS iterations per epoch (10)')
+    parser.add_argument('--seed', type=int, default=0, help='seed for initialisation and the validation split (0)')
+    parser.add_argument('--val-split', choices=('object', 'image'), default='object',
+                        help='hold out whole objects (default) or whole images for validation')
+    parser.add_argument('--val-rectangles', type=int, default=300, metavar='N',
+                        help='about this many rectangles in the validation set (300, as the paper); 0 = none')
+    parser.add_argument('--select-epoch', action='store_true',
+                        help='keep the fine-tuning epoch with the best validation accuracy (deviation; default: the '
+                             'weights after the last epoch, as the original)')
+    parser.add_argument('--precision', choices=('mixed', 'float64'), default='mixed',
+                        help='float32 data terms with float64 parameters and penalties (default) or all float64')
+    parser.add_argument('--float32-weights', action='store_true', help='store weights as float32 (default float16)')
+    parser.add_argument('--cache', metavar='NPZ', help='feature cache file (read if present, else written)')
+    parser.add_argument('--no-progress', action='store_true', help='no progress bars')
+    parser.add_argument('--json', metavar='PATH', help='write the training report as JSON')
+    parser.set_defaults(func=run)
+
+
+def run(args) -> int:
+    import json
+    import platform
+    import time
+    from pathlib import Path
+
+    import numpy as np
+
+    from deepgrasp_ros.core import feature_figure, recognition_eval as rec
+    from deepgrasp_ros.core.networks import save_model
+    from deepgrasp_ros.core.training import TrainConfig, VARIANTS, train_two_stage
+    from deepgrasp_ros.errors import InputError
+    from deepgrasp_ros.resources import MODELS_DIR
+
+    if args.variant not in VARIANTS:
+        raise InputError(f'--variant {args.variant!r} unknown; choose one of {", ".join(VARIANTS)}')
+    for flag in ('small', 'large', 'sae_iters', 'epochs', 'epoch_iters'):
+        if getattr(args, flag) < (0 if flag == 'sae_iters' else 1):
+            raise InputError(f'--{flag.replace("_", "-")} must be positive, got {getattr(args, flag)}')
+    data = Path(args.data)
+    out = Path(args.out).resolve()
+    progress = not args.no_progress
+    rects = rec.rectangles_cached(data, args.cache, progress)
+    reserved = rec.reserved_objects(rects.object_ids)
+    if reserved and (out == MODELS_DIR.resolve() or MODELS_DIR.resolve() in out.parents):
+        raise InputError(f'{data} contains reserved test objects {reserved[:10]} (ids 900..999); the shipped model '
+                         f'may never see them. Generate training data with `deepgrasp sim-dataset --objects train`')
+    split = args.val_split
+    if split == 'object' and any(rects.object_ids.get(n) is None for n in rects.images):
+        split = 'image'   # no object ids in this dataset: hold out whole images instead
+    pool, validation = (rec.split_validation(rects, split, args.val_rectangles, args.seed)
+                        if args.val_rectangles > 0 else (rects.images, []))
+    train, val = rects.take_images(pool), rects.take_images(validation)
+    config = TrainConfig(variant=args.variant, sae_iterations=args.sae_iters, epochs=args.epochs,
+                         classifier_epochs=min(5, args.epochs - 1) if args.epochs > 1 else 0,
+                         iterations_per_epoch=args.epoch_iters, seed=args.seed, precision=args.precision,
+                         select_epoch_on_validation=args.select_epoch)
+    recipe = {}
+    if (data / 'dataset.json').is_file():
+        try:
+            recipe = json.loads((data / 'dataset.json').read_text(encoding='utf-8'))
+        except json.JSONDecodeError as error:
+            raise InputError(f'{data / "dataset.json"} is not valid JSON (line {error.lineno})') from None
+    t0 = time.perf_counter()
+    model, report = train_two_stage(train.batch, train.labels.astype(np.float64), config,
+                                    (args.small, args.small), (args.large, args.large),
+                                    val.batch if len(val) else None, val.labels if len(val) else None, progress)
+    seconds = time.perf_counter() - t0
+    first_layer = report['large']['pretrained_layer1']
+    import torch
+    manifest = {
+        'kind': 'deepgrasp_ros two-stage grasp model',
+        'created_utc': time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime()),
+        'command': 'deepgrasp train ' + ' '.join(f'--{k.replace("_", "-")} {v}' for k, v in sorted(vars(args).items())
+                                                 if k not in ('func', 'command') and v not in (None, False)),
+        'data': {'folder': str(data.resolve()), 'recipe': recipe, 'images': len(rects.images),
+                 'rectangles': len(rects), 'positives': int(rects.labels.sum()),
+                 'skipped_rectangles': rects.skipped_rectangles,
+                 'train_images': len(train.images), 'train_rectangles': len(train),
+                 'validation_images': validation, 'validation_rectangles': len(val),
+                 'validation_split': split,
+                 'train_object_ids': sorted({rects.object_ids[n] for n in train.images if n in rects.object_ids}),
+                 'validation_object_ids': sorted({rects.object_ids[n] for n in validation if n in rects.object_ids}),
+                 'reserved_objects_present': reserved},
+        'variant': args.variant,
+        'channels': list(model.preprocessor.channels),
+        'mask_scaling': model.preprocessor.mask_scaling,
+        'seeds': {'training': args.seed, 'validation_split': args.seed, 'data': recipe.get('seed')},
+        'hyper_parameters': config.as_dict() | {'small_hidden': [args.small] * 2, 'large_hidden': [args.large] * 2},
+        'training_seconds': {'total': seconds, 'small': report['small']['seconds'],
+                             'large': report['large']['seconds']},
+        'metrics': {name: {'train_accuracy': report[name]['train_accuracy'],
+                           'validation_accuracy': report[name].get('validation_accuracy')} for name in ('small', 'large')},
+        'mean_modes_used': {'large_pretrained': feature_figure.mean_modes_used(first_layer),
+                            'large_final': feature_figure.mean_modes_used(model.large.w1.T),
+                            'small_final': feature_figure.mean_modes_used(model.small.w1.T)},
+        'feature_figure': 'features.png',
+        'machine': {'platform': platform.platform(), 'processor': platform.processor() or platform.machine(),
+                    'torch_threads': torch.get_num_threads()},
+        'history': {name: report[name]['history'] for name in ('small', 'large')},
+    }
+    model.manifest = manifest
+    save_model(model, out, np.float32 if args.float32_weights else np.float16)
+    feature_figure.write_feature_figure(out / 'features.png', first_layer, model.preprocessor.channels)
+    summary = {'model_dir': str(out), 'images': len(rects.images), 'rectangles': len(rects),
+               'training_seconds': manifest['training_seconds'], 'metrics': manifest['metrics'],
+               'mean_modes_used': manifest['mean_modes_used'], 'variant': args.variant}
+    large_val = manifest['metrics']['large']['validation_accuracy']
+    print(f'trained {args.variant} on {len(train)} rectangles from {len(train.images)} images in {seconds:.0f} s; '
+          f'validation accuracy large {"n/a" if large_val is None else f"{100 * large_val:.1f}%"}; '
+          f'wrote {out}')
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(summary, indent=2) + '\n', encoding='utf-8')
+    return 0

@@ -1,0 +1,288 @@
+"""Recognition evaluation (the paper's Tables I and II): is a labelled rectangle graspable?
+
+- `load_rectangles(folder)`: features and labels of every ground-truth rectangle of a Cornell-layout dataset (the
+  expensive part, done once; `save_rectangles` / `load_rectangle_cache` keep it on disk between runs).
+- `split_validation(...)`: a separate validation set of whole images (whole objects for the object-wise protocol)
+  taken out before the cross-validation, as the paper's "separate set of 300 grasps not used in any of the
+  cross-validation splits"; it chooses the hyper-parameters (here the number of fine-tuning epochs, per fold).
+- `cross_validate(...)`: k-fold CV, image-wise or object-wise (core/splits.py), one large network per fold per
+  variant; accuracy = fraction of test rectangles classified correctly (logit > 0 = graspable).
+- `markdown_tables(...)`: the results in the layout of the paper's Tables I, II and III.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from deepgrasp_ros.errors import InputError
+
+PAPER_TABLE_I = {'chance': 50.0, 'separate_modalities': 92.8, 'l1_only': 93.7, 'full': 93.7}
+PAPER_TABLE_II = {'chance': 50.0, 'rgb_only': 90.3, 'depth_only': 92.4, 'normals_only': 90.3,
+                  'depth_normals': 92.8, 'full': 93.7}
+TABLE_I_ROWS = (('chance', 'Chance'), ('separate_modalities', 'Sparse AE, separate layer-1 feat.'),
+                ('l1_only', 'Sparse AE (L1 reg.)'), ('full', 'Sparse AE, group reg.'))
+TABLE_II_ROWS = (('chance', 'Chance'), ('rgb_only', 'RGB'), ('depth_only', 'Depth'), ('normals_only', 'Surf. Normals'),
+                 ('depth_normals', 'Depth + Surf. Normals'), ('full', 'RGB + Depth + Surf. Normals'))
+TABLE_III_ROWS = (('chance', 'Chance'), ('no_mask_scaling', 'SAE, no mask-based scaling'),
+                  ('separate_modalities', 'SAE, separate layer-1 feat.'), ('l1_only', 'SAE, L1 reg.'),
+                  ('full_small', 'SAE, struct. reg., 1st pass only'), ('full_large', 'SAE, struct. reg., 2nd pass only'),
+                  ('full', 'SAE, struct. reg. two-stage'))
+
+
+@dataclass
+class RectangleSet:
+    """Features of labelled rectangles with the image each came from."""
+
+    batch: object                      # features.FeatureBatch
+    labels: np.ndarray                 # (N,) bool, True = positive (graspable)
+    image_numbers: np.ndarray          # (N,) int
+    object_ids: dict = field(default_factory=dict)   # image number -> object id (may be empty)
+    skipped_rectangles: int = 0
+
+    def __len__(self) -> int:
+        return int(len(self.labels))
+
+    @property
+    def images(self) -> list[int]:
+        return sorted(set(int(n) for n in self.image_numbers))
+
+    def take_images(self, numbers: Sequence[int]) -> 'RectangleSet':
+        keep = np.isin(self.image_numbers, np.asarray(list(numbers), dtype=np.int64))
+        return RectangleSet(self.batch.take(np.flatnonzero(keep)), self.labels[keep], self.image_numbers[keep],
+                            {n: o for n, o in self.object_ids.items() if n in set(int(i) for i in numbers)})
+
+
+def load_rectangles(folder, numbers: Sequence[int] | None = None, progress: bool = False) -> RectangleSet:
+    """Features of all positive and negative rectangles of the dataset in `folder` (or of the images `numbers`)."""
+    from deepgrasp_ros.core.cornell import CornellDataset, iterate_dataset
+    from deepgrasp_ros.core.features import FeatureBatch, extract_features, prepare_frame
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise InputError(f'dataset folder {folder} does not exist')
+    dataset = CornellDataset(folder)
+    todo = dataset.numbers if numbers is None else sorted(int(n) for n in numbers)
+    if not todo:
+        raise InputError(f'{folder} holds no images (expected NN/pcdNNNNr.png files in the Cornell layout)')
+    batches, labels, owners, objects, skipped = [], [], [], {}, 0
+    iterator = iterate_dataset(dataset, todo)
+    if progress:
+        from tqdm import tqdm
+        iterator = tqdm(iterator, total=len(todo), desc='features', unit='image', dynamic_ncols=True)
+    for sample in iterator:
+        skipped += sample.skipped_rectangles
+        rects = list(sample.positives) + list(sample.negatives)
+        if sample.object_id is not None:
+            objects[sample.number] = int(sample.object_id)
+        if not rects:
+            continue
+        frame = prepare_frame(sample.color, sample.depth)
+        batches.append(extract_features(frame, np.asarray(rects, dtype=np.float64)))
+        labels.extend([True] * len(sample.positives) + [False] * len(sample.negatives))
+        owners.extend([sample.number] * len(rects))
+    if not labels:
+        raise InputError(f'{folder}: none of its {len(todo)} image(s) has a rectangle in pcdNNNNcpos.txt / '
+                         f'cneg.txt ({skipped} skipped for NaN); nothing to train or evaluate on')
+    return RectangleSet(FeatureBatch.concatenate(batches), np.asarray(labels, bool), np.asarray(owners, np.int64),
+                        objects, skipped)
+
+
+def save_rectangles(rects: RectangleSet, path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    numbers = np.array(sorted(rects.object_ids), dtype=np.int64)
+    np.savez_compressed(path, values=rects.batch.values.astype(np.float16), mask=np.packbits(rects.batch.mask),
+                        mask_shape=np.array(rects.batch.mask.shape), labels=rects.labels,
+                        image_numbers=rects.image_numbers, object_numbers=numbers,
+                        object_values=np.array([rects.object_ids[n] for n in numbers], dtype=np.int64),
+                        skipped=np.array(rects.skipped_rectangles))
+    return path
+
+
+def load_rectangle_cache(path) -> RectangleSet:
+    from deepgrasp_ros.core.features import FeatureBatch
+    with np.load(path) as data:
+        shape = tuple(int(s) for s in data['mask_shape'])
+        mask = np.unpackbits(data['mask'], count=int(np.prod(shape))).reshape(shape).astype(bool)
+        batch = FeatureBatch(data['values'].astype(np.float32), mask)
+        objects = dict(zip(data['object_numbers'].tolist(), data['object_values'].tolist()))
+        return RectangleSet(batch, data['labels'].astype(bool), data['image_numbers'].astype(np.int64), objects,
+                            int(data['skipped']))
+
+
+def rectangles_cached(folder, cache=None, progress: bool = False) -> RectangleSet:
+    """load_rectangles, reading / writing the feature cache file `cache` when given (stale caches are the caller's
+    business: the cache is keyed by path only)."""
+    if cache is not None and Path(cache).is_file():
+        return load_rectangle_cache(cache)
+    rects = load_rectangles(folder, progress=progress)
+    if cache is not None:
+        save_rectangles(rects, cache)
+    return rects
+
+
+def reserved_objects(object_ids: dict) -> list[int]:
+    """Object ids 900..999 (random_urdfs reserved for final testing) present in a dataset."""
+    return sorted({int(o) for o in object_ids.values() if 900 <= int(o) <= 999})
+
+
+def folds_for(rects: RectangleSet, split: str, k: int, seed: int) -> list[list[int]]:
+    from deepgrasp_ros.core.splits import image_folds, object_folds
+    if split == 'image':
+        return image_folds(rects.images, k, seed)
+    if split == 'object':
+        return object_folds(rects.images, rects.object_ids, k, seed)
+    raise InputError(f"split must be 'image' or 'object', not {split!r}")
+
+
+def split_validation(rects: RectangleSet, split: str, target_rectangles: int = 300,
+                     seed: int = 0) -> tuple[list[int], list[int]]:
+    """(pool images, validation images): whole images (whole objects when split='object') chosen at random until
+    about `target_rectangles` rectangles are in the validation set (at most a fifth of the data)."""
+    rng = np.random.default_rng(seed + 7919)
+    per_image = {n: int(c) for n, c in zip(*np.unique(rects.image_numbers, return_counts=True))}
+    if split == 'object':
+        if any(rects.object_ids.get(n) is None for n in per_image):
+            raise InputError('an object-wise split needs object ids for every image (objects.txt)')
+        units: dict = {}
+        for n in per_image:
+            units.setdefault(rects.object_ids[n], []).append(n)
+        groups = [units[key] for key in sorted(units)]
+    else:
+        groups = [[n] for n in sorted(per_image)]
+    order = rng.permutation(len(groups))
+    limit = min(target_rectangles, len(rects) // 5)
+    validation, count = [], 0
+    for index in order:
+        if count >= limit:
+            break
+        validation.extend(groups[index])
+        count += sum(per_image[n] for n in groups[index])
+    pool = sorted(set(per_image) - set(validation))
+    return pool, sorted(validation)
+
+
+def _labels(rects: RectangleSet) -> np.ndarray:
+    return rects.labels.astype(np.float64)
+
+
+def cross_validate(rects: RectangleSet, variants: Sequence[str], config, split: str = 'object', k: int = 5,
+                   seed: int = 0, folds_to_run: int | None = None, validation_rectangles: int = 300,
+                   progress: bool = False, log=print) -> dict:
+    """k-fold recognition CV for each variant: one network (config.hidden) per fold, trained on the other folds.
+
+    config: a training.TrainConfig (its variant field is replaced per variant). With a validation set the epoch is
+    chosen per fold on it (config.select_epoch_on_validation). folds_to_run < k runs only the first folds (report
+    says how many ran).
+    """
+    from deepgrasp_ros.core.training import accuracy, make_preprocessor, train_network
+    pool, validation = split_validation(rects, split, validation_rectangles, seed) if validation_rectangles else \
+        (rects.images, [])
+    pool_rects = rects.take_images(pool)
+    val_rects = rects.take_images(validation) if validation else None
+    folds = folds_for(pool_rects, split, k, seed)
+    n_run = k if folds_to_run is None else max(1, min(k, int(folds_to_run)))
+    results: dict = {'split': split, 'k': k, 'folds_run': n_run, 'seed': seed,
+                     'validation_images': validation,
+                     'validation_rectangles': 0 if val_rects is None else len(val_rects),
+                     'pool_images': len(pool), 'pool_rectangles': len(pool_rects),
+                     'positive_fraction': float(rects.labels.mean()), 'variants': {}}
+    from deepgrasp_ros.core.splits import fold_train_test
+    for variant in variants:
+        cfg = replace(config, variant=variant)
+        fold_results = []
+        for fold in range(n_run):
+            train_numbers, test_numbers = fold_train_test(folds, fold)
+            train, test = pool_rects.take_images(train_numbers), pool_rects.take_images(test_numbers)
+            pre = make_preprocessor(variant).fit(train.batch)
+            x, s = pre.transform_parts(train.batch)
+            val = None
+            if val_rects is not None and len(val_rects):
+                val = (pre.transform(val_rects.batch)[0], _labels(val_rects))
+            t0 = time.perf_counter()
+            net, report = train_network(x, s, _labels(train), pre.modes, cfg, val, progress, f'{variant} fold {fold}')
+            seconds = time.perf_counter() - t0
+            test_acc = accuracy(net.logits(pre.transform(test.batch)[0]), test.labels)
+            from deepgrasp_ros.core.feature_figure import mean_modes_used
+            entry = {'fold': fold, 'train_rectangles': len(train), 'test_rectangles': len(test),
+                     'test_images': len(test_numbers), 'accuracy': test_acc,
+                     'train_accuracy': report['train_accuracy'],
+                     'validation_accuracy': report.get('validation_accuracy'),
+                     'mean_modes_used_pretrained': mean_modes_used(report['pretrained_layer1']),
+                     'mean_modes_used_final': mean_modes_used(net.w1.T),
+                     'train_seconds': seconds,
+                     'chosen_epoch': _chosen_epoch(report, cfg)}
+            fold_results.append(entry)
+            log(f'{variant} fold {fold + 1}/{n_run}: accuracy {100 * test_acc:.1f}% '
+                f'({len(test)} test rectangles, {seconds:.0f} s)')
+        accs = np.array([f['accuracy'] for f in fold_results])
+        results['variants'][variant] = {
+            'recognition_accuracy': float(accs.mean()),
+            'std': float(accs.std(ddof=1)) if len(accs) > 1 else 0.0,
+            'folds': fold_results,
+            'mean_modes_used_pretrained': float(np.mean([f['mean_modes_used_pretrained'] for f in fold_results])),
+            'mean_modes_used_final': float(np.mean([f['mean_modes_used_final'] for f in fold_results])),
+            'config': cfg.as_dict(),
+        }
+    return results
+
+
+def _chosen_epoch(report: dict, cfg) -> int | None:
+    history = report.get('history') or []
+    if not cfg.select_epoch_on_validation or not history or history[0].get('validation_accuracy') is None:
+        return None
+    eligible = [h for h in history if h['epoch'] > cfg.classifier_epochs]
+    return max(eligible, key=lambda h: h['validation_accuracy'])['epoch'] if eligible else None
+
+
+def _pct(value) -> str:
+    return '—' if value is None or (isinstance(value, float) and np.isnan(value)) else f'{100 * value:.1f}'
+
+
+def markdown_tables(cv: dict | None, detection: dict | None = None) -> str:
+    """Tables I and II (recognition, %) and III (detection, %) with the paper's numbers beside ours."""
+    lines: list[str] = []
+    if cv:
+        variants = cv['variants']
+        note = f"{cv['split']}-wise {cv['k']}-fold CV"
+        if cv['folds_run'] < cv['k']:
+            note += f" (only {cv['folds_run']} of {cv['k']} folds run)"
+
+        def row(key, label, paper):
+            if key == 'chance':
+                return f'| {label} | 50.0 | {paper[key]:.1f} |'
+            v = variants.get(key)
+            ours = '— (not run)' if v is None else f"{_pct(v['recognition_accuracy'])} ± {_pct(v['std'])}"
+            extra = ''
+            if v is not None and v['folds'] and len(v['folds']) < cv['k']:
+                extra = f" ({len(v['folds'])} fold{'s' if len(v['folds']) > 1 else ''})"
+            return f'| {label} | {ours}{extra} | {paper[key]:.1f} |'
+
+        lines += [f'Table I: recognition accuracy (%), {note}', '', '| Algorithm | Ours | Paper (Cornell) |',
+                  '|---|---|---|']
+        lines += [row(key, label, PAPER_TABLE_I) for key, label in TABLE_I_ROWS]
+        lines += ['', f'Table II: recognition accuracy (%) by input modality, {note}', '',
+                  '| Modes | Ours | Paper (Cornell) |', '|---|---|---|']
+        lines += [row(key, label, PAPER_TABLE_II) for key, label in TABLE_II_ROWS]
+        mode_rows = [(k, v) for k, v in variants.items() if k in ('full', 'l1_only', 'separate_modalities')]
+        if mode_rows:
+            lines += ['', 'Mean number of input modes (of 7) used per first-layer unit '
+                      '(max |w| of the mode >= 10 % of the unit\'s largest)', '',
+                      '| Variant | after pretraining | after fine-tuning |', '|---|---|---|']
+            lines += [f"| {k} | {v['mean_modes_used_pretrained']:.2f} | {v['mean_modes_used_final']:.2f} |"
+                      for k, v in mode_rows]
+    if detection:
+        lines += ['', 'Table III: detection (%), point and rectangle metrics', '',
+                  '| Algorithm | Image-wise Point | Image-wise Rect | Object-wise Point | Object-wise Rect |',
+                  '|---|---|---|---|---|']
+        for key, label in TABLE_III_ROWS:
+            d = detection.get(key)
+            if d is None:
+                continue
+            cells = [_pct((d.get(split) or {}).get(metric)) for split in ('image', 'object')
+                     for metric in ('point_metric', 'rectangle_metric')]
+            lines.append(f'| {label} | ' + ' | '.join(cells) + ' |')
+    return '\n'.join(lines) + '\n'
