@@ -311,6 +311,19 @@ def load_robot(name: str) -> RobotModel:
     return RobotModel(definitions[name])
 
 
+def home_configuration(model: RobotModel, height_above_table_m: float = 0.35) -> np.ndarray:
+    """A start pose: the tool pointing straight down, above the middle of the table-top workspace."""
+    from deepgrasp_ros.core.gripper_frames import tool_rotation_from_grasp
+    workspace = model.definition.workspace
+    position = np.array([np.mean(workspace['x']), np.mean(workspace['y']),
+                         model.definition.table_height + height_above_table_m])
+    down = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])  # grasp frame: approach -z
+    result = model.solve_ik(position, tool_rotation_from_grasp(down, model.name))
+    if not result.success:
+        raise InputError(f'{model.name}: no home pose above the workspace ({result.reason})')
+    return result.q
+
+
 # ---------------------------------------------------------------------- measurement (issue 8 acceptance)
 def downward_tool_rotation(model: RobotModel, rotation: np.ndarray) -> float:
     """Angle (rad) between the tool's approach axis and straight down (-z of the base frame)."""

@@ -98,7 +98,7 @@ class RobotSim:
     def advance(self, seconds: float) -> None:
         """Step physics for `seconds`, the gripper following the commanded trajectory (or holding still)."""
         dt = 1.0 / PHYSICS_HZ
-        for _ in range(max(1, int(round(seconds * PHYSICS_HZ)))):
+        for _ in range(int(round(seconds * PHYSICS_HZ))):
             self.time_s += dt
             active = getattr(self, '_active', None)
             if active is not None:

@@ -1,0 +1,345 @@
+"""Arm executor node: `~/execute_grasp` (Trigger) runs the paper's grasp sequence on the latest grasp pose.
+
+Subscribes `grasp/pose` and `grasp/pre_grasp_pose` (PoseStamped, latched; camera frame or base frame),
+`joint_states`, `hand_camera/image_raw`, and the camera streams with `objects/mask` (for the servo's object colour
+and predicted image position). Publishes trajectory_msgs/JointTrajectory on `arm/joint_trajectory` (the 7 arm
+joints of the robot profile) and `gripper/joint_trajectory` (one joint, the finger opening in metres). All names are
+relative: remap them to the robot's controllers. The algorithm is core/grasp_sequence.py; this node only turns
+messages into its inputs and its arm commands into messages.
+
+Bridging to the real robots (their message packages are ROS 1 and not on PyPI):
+  * Baxter: relay each JointTrajectory point to baxter_core_msgs/JointCommand (POSITION_MODE) on
+    /robot/limb/left/joint_command at the point's time, and the gripper position to an EndEffectorCommand on
+    /robot/end_effector/left_gripper/command (position in percent of the 4.2 cm stroke); remap joint_states to
+    /robot/joint_states and hand_camera/image_raw to /cameras/left_hand_camera/image.
+  * PR2: with a ros1_bridge, remap arm/joint_trajectory to /l_arm_controller/command (same message type);
+    the gripper needs a relay to pr2_controllers_msgs/Pr2GripperCommand on /l_gripper_controller/command.
+"""
+from __future__ import annotations
+
+import json
+import threading
+import time
+import traceback
+
+import numpy as np
+from builtin_interfaces.msg import Duration
+from geometry_msgs.msg import PoseStamped
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import Image, JointState
+from std_srvs.srv import Trigger
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+from deepgrasp_ros.errors import InputError
+from deepgrasp_ros.nodes import common
+
+COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
+
+PARAMETERS = {
+    'robot': 'robot profile (config/robots.yaml): arm model, gripper setting, servoing, extrinsic',
+    'base_T_camera': 'camera-to-base extrinsic, 16 numbers row-major; empty = the robot profile\'s (calibrate it)',
+    'table_height': 'table top z in the base frame in metres; \'\' = the robot model\'s nominal table height',
+    'max_pose_age': 'seconds: a grasp pose older than this is refused as stale',
+    'visual_servoing': 'auto (the profile decides) | on | off',
+    'trajectory_timeout': 'extra seconds to wait for the arm beyond a trajectory\'s duration',
+    'goal_tolerance': 'radians: the arm has reached a trajectory\'s end when every joint is this close',
+    'gripper_timeout': 'seconds to wait for the gripper to stop moving',
+    'hand_image_max_age': 'seconds: older hand camera images are not used for servoing',
+}
+DEFAULTS = {
+    'robot': 'baxter_wide', 'base_T_camera': [0.0], 'table_height': '', 'max_pose_age': 5.0,
+    'visual_servoing': 'auto', 'trajectory_timeout': 5.0, 'goal_tolerance': 0.002, 'gripper_timeout': 3.0,
+    'hand_image_max_age': 1.0,
+}
+
+
+def trajectory_to_msg(trajectory, stamp=None) -> JointTrajectory:
+    """core Trajectory -> JointTrajectory (positions, velocities, time_from_start)."""
+    msg = JointTrajectory()
+    if stamp is not None:
+        msg.header.stamp = stamp
+    msg.joint_names = list(trajectory.joint_names)
+    for t, q, qd in zip(trajectory.times, trajectory.positions, trajectory.velocities):
+        point = JointTrajectoryPoint()
+        point.positions = [float(v) for v in q]
+        point.velocities = [float(v) for v in qd]
+        sec = int(t)
+        point.time_from_start = Duration(sec=sec, nanosec=int(round((t - sec) * 1e9)) % 1_000_000_000)
+        msg.points.append(point)
+    return msg
+
+
+def msg_to_trajectory(msg: JointTrajectory, joint_names):
+    """JointTrajectory -> core Trajectory in the order of `joint_names` (clear errors for a malformed message)."""
+    from deepgrasp_ros.core.trajectory import Trajectory
+    missing = [name for name in joint_names if name not in msg.joint_names]
+    if missing:
+        raise InputError(f'trajectory lacks joints {missing} (has {list(msg.joint_names)})')
+    if not msg.points:
+        raise InputError('trajectory has no points')
+    order = [list(msg.joint_names).index(name) for name in joint_names]
+    times, positions, velocities = [], [], []
+    for index, point in enumerate(msg.points):
+        if len(point.positions) != len(msg.joint_names):
+            raise InputError(f'trajectory point {index} has {len(point.positions)} positions for '
+                             f'{len(msg.joint_names)} joints')
+        times.append(point.time_from_start.sec + point.time_from_start.nanosec * 1e-9)
+        positions.append([point.positions[i] for i in order])
+        velocities.append([point.velocities[i] for i in order] if len(point.velocities) == len(msg.joint_names)
+                          else [0.0] * len(order))
+    times = np.asarray(times)
+    if np.any(np.diff(times) < 0) or not np.all(np.isfinite(positions)):
+        raise InputError('trajectory times must not decrease and positions must be finite')
+    return Trajectory(list(joint_names), times - times[0], np.asarray(positions, dtype=float),
+                      np.asarray(velocities, dtype=float))
+
+
+def parameter_defaults(node_name: str) -> dict:
+    """Code defaults, overridden by a block for this node in config/nodes.yaml when there is one."""
+    try:
+        return {**DEFAULTS, **common.node_config_defaults(node_name)}
+    except InputError:
+        return dict(DEFAULTS)
+
+
+class RosArm:
+    """core.grasp_sequence.ArmInterface over topics: publishes trajectories and waits on joint_states."""
+
+    def __init__(self, node: 'ArmExecutorNode'):
+        self.node = node
+        self._goal = None
+
+    def joint_positions(self) -> np.ndarray:
+        """The measured arm joints; the last commanded goal instead when the arm is within tolerance of it (so
+        that consecutive trajectories join exactly and the controller does not jump back by the tracking lag)."""
+        q = self.node.arm_state()
+        if q is None:
+            raise InputError('no joint_states for the arm joints yet: is the robot (or fake_robot) running?')
+        if self._goal is not None and np.abs(q - self._goal).max() < self.node.settings['goal_tolerance']:
+            return self._goal.copy()
+        return q
+
+    def execute(self, trajectory) -> bool:
+        """Publish the trajectory, then wait (at least its duration) until the arm is at its end."""
+        node = self.node
+        node.arm_publisher.publish(trajectory_to_msg(trajectory, node.get_clock().now().to_msg()))
+        node.commands_sent += 1
+        self._goal = trajectory.end
+        start = time.monotonic()
+        deadline = start + trajectory.duration + node.settings['trajectory_timeout']
+        while time.monotonic() < deadline:
+            q = node.arm_state()
+            if time.monotonic() - start >= trajectory.duration and q is not None and \
+                    np.abs(q - self._goal).max() < node.settings['goal_tolerance']:
+                return True
+            time.sleep(0.01)
+        return False
+
+    def set_gripper(self, width_m: float) -> bool:
+        node = self.node
+        msg = JointTrajectory()
+        msg.header.stamp = node.get_clock().now().to_msg()
+        msg.joint_names = [node.profile.gripper_joint]
+        point = JointTrajectoryPoint(positions=[float(width_m)], velocities=[0.0])
+        point.time_from_start = Duration(sec=0, nanosec=500_000_000)
+        msg.points = [point]
+        node.gripper_publisher.publish(msg)
+        # the fingers have arrived (or stopped on the object) when the width stops changing
+        deadline = time.monotonic() + node.settings['gripper_timeout']
+        previous = None
+        time.sleep(0.1)
+        while time.monotonic() < deadline:
+            width = node.gripper_state()
+            if width is not None and previous is not None and abs(width - previous) < 2e-4:
+                return True
+            previous = width
+            time.sleep(0.1)
+        return node.gripper_state() is not None
+
+    def hand_image(self):
+        return self.node.hand_image()
+
+    def wait(self, seconds: float) -> None:
+        time.sleep(seconds)
+
+    def holding_object(self):
+        """Something is between the fingers when they stopped clearly short of the closed width."""
+        width = self.node.gripper_state()
+        if width is None:
+            return None
+        return bool(width > self.node.profile.closed_width_m + 0.003)
+
+
+class ArmExecutorNode(Node):
+    """Grasp poses in, the paper's grasp sequence out as arm and gripper trajectories."""
+
+    def __init__(self, node_name: str = 'executor', **kwargs):
+        super().__init__(node_name, **kwargs)
+        from deepgrasp_ros.core.grasp_sequence import GraspSequence
+        from deepgrasp_ros.core.kinematics import load_robot
+        from deepgrasp_ros.core.robot_profiles import load_robot_profile
+        from deepgrasp_ros.core.transforms import as_transform
+
+        self.settings = common.declare_parameters(self, PARAMETERS, defaults=parameter_defaults('arm_executor'))
+        s = self.settings
+        self.profile = load_robot_profile(s['robot'])
+        self.robot = load_robot(self.profile.robot)
+        extrinsic = [float(v) for v in s['base_T_camera']]
+        if len(extrinsic) == 16:
+            self.base_T_camera = as_transform(np.reshape(extrinsic, (4, 4)))
+        elif len(extrinsic) <= 1:
+            self.base_T_camera = self.profile.base_T_camera
+        else:
+            raise InputError(f'parameter base_T_camera needs 16 numbers (row-major 4x4), got {len(extrinsic)}')
+        table = self.robot.definition.table_height if s['table_height'] in ('', None) else float(s['table_height'])
+        if s['visual_servoing'] not in ('auto', 'on', 'off'):
+            raise InputError(f"parameter visual_servoing must be auto, on or off, got {s['visual_servoing']!r}")
+        profile = self.profile
+        if s['visual_servoing'] != 'auto':
+            import dataclasses
+            profile = dataclasses.replace(profile, visual_servoing=s['visual_servoing'] == 'on')
+        if s['max_pose_age'] != profile.sequence.max_pose_age_s:
+            import dataclasses
+            profile = dataclasses.replace(profile, sequence=dataclasses.replace(
+                profile.sequence, max_pose_age_s=float(s['max_pose_age'])))
+        self.profile = profile
+        self.sequence = GraspSequence(self.robot, profile, table_height=table)
+        self.base_frame = self.robot.base_frame
+
+        self._lock = threading.Lock()
+        self._joint_positions: dict[str, float] = {}
+        self._poses: dict[str, PoseStamped] = {}
+        self._hand: Image | None = None
+        self._hand_received = 0.0
+        self.commands_sent = 0
+        self.results = []
+        sensors = ReentrantCallbackGroup()
+        self.arm_publisher = self.create_publisher(JointTrajectory, 'arm/joint_trajectory', COMMAND_QOS)
+        self.gripper_publisher = self.create_publisher(JointTrajectory, 'gripper/joint_trajectory', COMMAND_QOS)
+        self.create_subscription(JointState, 'joint_states', self._on_joint_state, common.SENSOR_QOS,
+                                 callback_group=sensors)
+        self.create_subscription(Image, 'hand_camera/image_raw', self._on_hand_image, common.SENSOR_QOS,
+                                 callback_group=sensors)
+        for name, topic in (('pose', 'grasp/pose'), ('pre_grasp_pose', 'grasp/pre_grasp_pose')):
+            self.create_subscription(PoseStamped, topic, self._store_pose(name), common.RESULT_QOS,
+                                     callback_group=sensors)
+        self.camera = common.CameraInputs(self, ('color', 'depth', 'info', 'mask'), queue_size=30,
+                                          callback_group=sensors)
+        self.service = self.create_service(Trigger, '~/execute_grasp', self._on_execute,
+                                           callback_group=MutuallyExclusiveCallbackGroup())
+        self.arm = RosArm(self)
+        self.get_logger().info(f'ready: {profile.name} ({profile.description}), base frame {self.base_frame!r}, '
+                               f'servoing {"on" if profile.visual_servoing else "off"}')
+
+    # ---------------------------------------------------------------- inputs (callbacks only store)
+    def _on_joint_state(self, msg: JointState) -> None:
+        with self._lock:
+            for name, position in zip(msg.name, msg.position):
+                self._joint_positions[name] = float(position)
+
+    def _on_hand_image(self, msg: Image) -> None:
+        with self._lock:
+            self._hand = msg
+            self._hand_received = time.monotonic()
+
+    def _store_pose(self, name: str):
+        def callback(msg: PoseStamped) -> None:
+            with self._lock:
+                self._poses[name] = msg
+        return callback
+
+    def arm_state(self) -> np.ndarray | None:
+        with self._lock:
+            if not all(name in self._joint_positions for name in self.robot.joint_names):
+                return None
+            return np.array([self._joint_positions[name] for name in self.robot.joint_names])
+
+    def gripper_state(self) -> float | None:
+        with self._lock:
+            return self._joint_positions.get(self.profile.gripper_joint)
+
+    def hand_image(self):
+        with self._lock:
+            msg, received = self._hand, self._hand_received
+        if msg is None or time.monotonic() - received > self.settings['hand_image_max_age']:
+            return None
+        try:
+            return common.image_to_color(msg, 'hand camera (hand_camera/image_raw)')
+        except InputError as error:
+            self.get_logger().warning(f'hand camera image not usable: {error}')
+            return None
+
+    # ---------------------------------------------------------------- the service
+    def grasp_target(self):
+        """The latest grasp pose as a base-frame GraspTarget (with the object's points and colour if available)."""
+        from deepgrasp_ros.core.grasp_sequence import GraspTarget
+        from deepgrasp_ros.core.transforms import transform_pose
+        with self._lock:
+            pose = self._poses.get('pose')
+        if pose is None:
+            raise InputError('no grasp pose received on grasp/pose yet: call the detection service first')
+        position, rotation = common.pose_to_arrays(pose)
+        camera_frame = pose.header.frame_id != self.base_frame
+        if camera_frame:
+            position, rotation = transform_pose(self.base_T_camera, position, rotation)
+        target = GraspTarget(position, rotation, stamp_s=common.stamp_to_seconds(pose.header.stamp))
+        if camera_frame:
+            self._add_object_appearance(target, pose)
+        return target
+
+    def _add_object_appearance(self, target, pose: PoseStamped) -> None:
+        """Object points (base frame) and mean colour from the frame the grasp was detected in, for servoing."""
+        from deepgrasp_ros.core.rgbd import backproject, project
+        from deepgrasp_ros.core.transforms import transform_points
+        try:
+            frame = common.decode_frame(self.camera.messages_at(common.stamp_to_seconds(pose.header.stamp)),
+                                        min_valid_depth=0.0, topics=self.camera.topics)
+        except InputError:
+            return  # servoing falls back to centring the object in the hand image
+        if frame.labels is None or frame.color is None:
+            return
+        u, v = project(common.pose_to_arrays(pose)[0], frame.intrinsics)
+        row = int(np.clip(round(v), 0, frame.labels.shape[0] - 1))
+        col = int(np.clip(round(u), 0, frame.labels.shape[1] - 1))
+        label = int(frame.labels[row, col])
+        if label == 0:
+            return
+        mask = (frame.labels == label) & np.isfinite(frame.depth)
+        rows, cols = np.nonzero(mask)
+        points = backproject(cols, rows, frame.depth[rows, cols], frame.intrinsics)
+        target.object_points = transform_points(self.base_T_camera, points)
+        target.object_rgb = frame.color[mask].mean(axis=0)
+
+    def _on_execute(self, request, response):
+        try:
+            target = self.grasp_target()
+            now = self.get_clock().now().nanoseconds * 1e-9
+            result = self.sequence.run(target, self.arm, now_s=now)
+            self.results.append(result)
+            response.success = bool(result.success)
+            summary = result.as_dict()
+            summary['profile'] = self.profile.name
+            response.message = json.dumps(summary) if result.success else f'{result.stage}: {result.reason}'
+            if result.success:
+                self.get_logger().info(f'execute_grasp: success ({result.reason})')
+            else:
+                self.get_logger().warning(f'execute_grasp: failed ({result.stage}: {result.reason})')
+        except InputError as error:
+            response.success = False
+            response.message = str(error)
+            self.get_logger().warning(f'execute_grasp refused: {error}')
+        except Exception:  # keep running on a bug; the trace goes to the log
+            response.success = False
+            response.message = 'internal error in the executor (see its log)'
+            self.get_logger().error(f'execute_grasp failed: {traceback.format_exc()}')
+        return response
+
+
+def main(args=None) -> int:
+    return common.run_node(ArmExecutorNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,182 @@
+"""Fake robot node: the simulated arm behind the executor (what Baxter's or PR2's controllers are on a real robot).
+
+Subscribes `arm/joint_trajectory` and `gripper/joint_trajectory` (trajectory_msgs/JointTrajectory), integrates
+them in the simulated world in real time (deepgrasp_ros/sim/robot_sim.py: the sim's parallel-jaw gripper follows the
+arm's forward kinematics, so grasps succeed or fail in physics), publishes `joint_states` at `rate` Hz (the 7 arm
+joints and the gripper joint, the finger opening in metres) and renders `hand_camera/image_raw` from the tool pose.
+
+The world: in `deepgrasp run` / `deepgrasp demo` the suite hands this node the fake camera's SimWorld (the same
+objects); standing alone it builds its own from the `sim.*` parameters, which gives the same scene as a fake camera
+with the same seed. pybullet is not thread-safe, so every use of the world goes through `world_lock(world)`.
+"""
+from __future__ import annotations
+
+import threading
+import time
+import traceback
+
+import numpy as np
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.node import Node
+from sensor_msgs.msg import Image, JointState
+from trajectory_msgs.msg import JointTrajectory
+
+from deepgrasp_ros.errors import InputError
+from deepgrasp_ros.nodes import common
+from deepgrasp_ros.nodes.arm_executor import COMMAND_QOS, msg_to_trajectory
+from deepgrasp_ros.sim.scene import PHYSICS_HZ
+
+PARAMETERS = {
+    'robot': 'robot profile (config/robots.yaml): arm model and gripper setting',
+    'rate': 'joint_states publishing rate (Hz); physics advances in real time between messages',
+    'hand_camera_rate': 'hand camera images per second (0 = none)',
+    'position_error': 'constant tool position error in metres (x, y, z, world frame), like a compliant arm',
+    'plate_length': 'finger plate length of the simulated gripper (m)',
+    'hand_frame_id': 'frame id of the hand camera images',
+    'sim.seed': 'seed of the node\'s own simulated world (when the suite does not share one)',
+    'sim.objects': 'object set of the node\'s own world: train | test | all',
+    'sim.n_objects': 'objects per scene of the node\'s own world',
+}
+DEFAULTS = {
+    'robot': 'baxter_wide', 'rate': 100.0, 'hand_camera_rate': 10.0, 'position_error': [0.0, 0.0, 0.0],
+    'plate_length': 0.02, 'hand_frame_id': 'hand_camera_optical_frame', 'sim.seed': 0, 'sim.objects': 'train',
+    'sim.n_objects': 1,
+}
+
+_LOCKS_GUARD = threading.Lock()
+
+
+def world_lock(world) -> threading.RLock:
+    """The lock that serialises pybullet calls on `world` (shared by every node that uses the same world)."""
+    with _LOCKS_GUARD:
+        lock = getattr(world, 'lock', None)
+        if lock is None:
+            lock = threading.RLock()
+            world.lock = lock
+        return lock
+
+
+class FakeRobotNode(Node):
+    """Trajectories in, simulated physics, joint states and hand camera out."""
+
+    def __init__(self, node_name: str = 'fake_robot', world=None, **kwargs):
+        super().__init__(node_name, **kwargs)
+        from deepgrasp_ros.core.kinematics import home_configuration, load_robot
+        from deepgrasp_ros.core.robot_profiles import load_robot_profile
+        from deepgrasp_ros.sim.robot_sim import RobotSim, base_pose_for_world
+
+        defaults = dict(DEFAULTS)
+        try:  # a block in config/nodes.yaml overrides the code defaults
+            defaults.update(common.node_config_defaults('fake_robot'))
+        except InputError:
+            pass
+        self.settings = common.declare_parameters(self, PARAMETERS, defaults=defaults)
+        s = self.settings
+        if s['rate'] <= 0:
+            raise InputError(f"parameter rate must be positive, got {s['rate']}")
+        error = [float(v) for v in s['position_error']]
+        if len(error) != 3:
+            raise InputError(f'parameter position_error needs 3 numbers (m), got {error}')
+        self.profile = load_robot_profile(s['robot'])
+        self.robot = load_robot(self.profile.robot)
+        if world is None:
+            from deepgrasp_ros.sim.world import SimWorld
+            world = SimWorld(seed=s['sim.seed'], objects=s['sim.objects'], n_objects=s['sim.n_objects'])
+            world.new_scene()
+        self.world = world
+        self.lock = world_lock(world)
+        with self.lock:
+            self.sim = RobotSim(world, self.robot, self.profile, base_pose_for_world(self.robot),
+                                home_configuration(self.robot), position_error_m=error,
+                                plate_length_m=s['plate_length'])
+        self.trajectories_received = 0
+        self.rejected = 0
+        self._last_tick = time.monotonic()
+        self._owed_s = 0.0
+        self._log_once = common.OnceEvery(5.0)
+        physics = MutuallyExclusiveCallbackGroup()   # one group: physics, commands and rendering never overlap
+        self.joint_state_publisher = self.create_publisher(JointState, 'joint_states', common.SENSOR_QOS)
+        self.hand_publisher = self.create_publisher(Image, 'hand_camera/image_raw', common.SENSOR_QOS)
+        self.create_subscription(JointTrajectory, 'arm/joint_trajectory', self._on_arm, COMMAND_QOS,
+                                 callback_group=physics)
+        self.create_subscription(JointTrajectory, 'gripper/joint_trajectory', self._on_gripper, COMMAND_QOS,
+                                 callback_group=physics)
+        self.timer = self.create_timer(1.0 / s['rate'], self._tick, callback_group=physics)
+        self.hand_timer = None
+        if s['hand_camera_rate'] > 0:
+            self.hand_timer = self.create_timer(1.0 / s['hand_camera_rate'], self._publish_hand_image,
+                                                callback_group=physics)
+        self.get_logger().info(f'ready: fake {self.profile.name} arm, joint_states at {s["rate"]:.0f} Hz')
+
+    def reset_scene(self) -> None:
+        """After the world got new objects: the arm back home, the gripper open, object heights remembered."""
+        from deepgrasp_ros.core.kinematics import home_configuration
+        with self.lock:
+            self.sim.q = home_configuration(self.robot)
+            self.sim._active = None
+            self.sim.set_gripper(self.profile.open_width_m)
+            self.sim.place_gripper()
+            self.sim.remember_objects()
+
+    # ---------------------------------------------------------------- commands
+    def _on_arm(self, msg: JointTrajectory) -> None:
+        try:
+            trajectory = msg_to_trajectory(msg, self.robot.joint_names)
+            with self.lock:
+                self.sim.command(trajectory)
+            self.trajectories_received += 1
+        except InputError as error:
+            self.rejected += 1
+            self._log_once(self.get_logger().warning, f'arm trajectory refused: {error}')
+
+    def _on_gripper(self, msg: JointTrajectory) -> None:
+        joint = self.profile.gripper_joint
+        if joint not in msg.joint_names or not msg.points:
+            self.rejected += 1
+            self._log_once(self.get_logger().warning, f'gripper trajectory refused: it must command {joint!r}')
+            return
+        width = float(msg.points[-1].positions[list(msg.joint_names).index(joint)])
+        if not np.isfinite(width):
+            self.rejected += 1
+            return
+        with self.lock:
+            self.sim.set_gripper(width)
+
+    # ---------------------------------------------------------------- outputs
+    def _tick(self) -> None:
+        now = time.monotonic()
+        # real time (whole physics steps, the remainder carried over), but never a big jump after a stall
+        self._owed_s = min(self._owed_s + now - self._last_tick, 0.05)
+        self._last_tick = now
+        steps = int(self._owed_s * PHYSICS_HZ)
+        self._owed_s -= steps / PHYSICS_HZ
+        try:
+            with self.lock:
+                self.sim.advance(steps / PHYSICS_HZ)
+                q = self.sim.joint_positions()
+                width = self.sim.gripper_width()
+        except Exception:  # keep running on a bug; the trace goes to the log
+            self._log_once(self.get_logger().error, f'fake robot step failed: {traceback.format_exc()}')
+            return
+        msg = JointState()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.name = list(self.robot.joint_names) + [self.profile.gripper_joint]
+        msg.position = [float(v) for v in q] + [float(width)]
+        self.joint_state_publisher.publish(msg)
+
+    def _publish_hand_image(self) -> None:
+        try:
+            with self.lock:
+                image = self.sim.hand_image()
+            header = common.make_header(self.settings['hand_frame_id'], self.get_clock().now().to_msg())
+            self.hand_publisher.publish(common.color_to_image(image, header))
+        except Exception:
+            self._log_once(self.get_logger().error, f'hand camera render failed: {traceback.format_exc()}')
+
+
+def main(args=None) -> int:
+    return common.run_node(FakeRobotNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,158 @@
+"""Executor and fake robot nodes over real DDS (loopback): a grasp executed through topics, and the refusals.
+
+The nodes run in this process on a multi-threaded executor; the fake robot integrates in real time, so the grasp
+takes as long as the motion. Nothing here asserts a duration: waits have generous deadlines and the assertions are
+about what arrived.
+"""
+from __future__ import annotations
+
+import json
+import threading
+import time
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip('rclpy')
+
+from geometry_msgs.msg import PoseStamped  # noqa: E402
+from rclpy.executors import MultiThreadedExecutor  # noqa: E402
+from sensor_msgs.msg import Image, JointState  # noqa: E402
+from std_srvs.srv import Trigger  # noqa: E402
+
+from deepgrasp_ros.core.trajectory import Trajectory  # noqa: E402
+from deepgrasp_ros.nodes import common  # noqa: E402
+from deepgrasp_ros.nodes.arm_executor import msg_to_trajectory, trajectory_to_msg  # noqa: E402
+from deepgrasp_ros.errors import InputError  # noqa: E402
+
+
+def _graspable_scene(profile_name):
+    """A sim world with one object and an oracle positive grasp converted to a base-frame pose."""
+    from deepgrasp_ros.core.grasp_pose import grasp_pose_from_rectangle
+    from deepgrasp_ros.core.kinematics import load_robot
+    from deepgrasp_ros.core.robot_profiles import load_robot_profile
+    from deepgrasp_ros.sim.robot_sim import base_pose_for_world
+    from deepgrasp_ros.sim.world import SimWorld
+    profile = load_robot_profile(profile_name)
+    robot = load_robot(profile.robot)
+    world = SimWorld(seed=11, objects='train')
+    base_T_world = np.linalg.inv(base_pose_for_world(robot))
+    for _ in range(20):
+        world.new_scene()
+        frame = world.render()
+        positives = [label for label in world.labels_for_frame(frame, spec=profile.gripper_setting)
+                     if label.positive]
+        for label in positives:
+            if world.execute_rectangle(frame, label.corners, profile.gripper_setting).success:
+                pose = grasp_pose_from_rectangle(label.corners, frame.depth_clean, frame.intrinsics)
+                base_T_camera = base_T_world @ frame.world_T_camera
+                position = base_T_camera[:3, :3] @ pose.position + base_T_camera[:3, 3]
+                rotation = base_T_camera[:3, :3] @ pose.rotation
+                if rotation[2, 0] < -0.95:  # a near top-down grasp: the easy case this test is about
+                    return world, robot, position, rotation
+    pytest.skip('no easy physically verified grasp found in 20 scenes')
+
+
+class Graph:
+    def __init__(self, profile_name, world):
+        from deepgrasp_ros.nodes.arm_executor import ArmExecutorNode
+        from deepgrasp_ros.nodes.fake_robot import FakeRobotNode
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        overrides = common.parameter_overrides({'robot': profile_name})
+        self.fake = FakeRobotNode(world=world, context=self.context, parameter_overrides=overrides)
+        self.executor_node = ArmExecutorNode(context=self.context, parameter_overrides=overrides)
+        self.client_node = rclpy.create_node('test_client', context=self.context)
+        self.executor = MultiThreadedExecutor(num_threads=4, context=self.context)
+        for node in (self.fake, self.executor_node, self.client_node):
+            self.executor.add_node(node)
+        self.thread = threading.Thread(target=self.executor.spin, daemon=True)
+        self.thread.start()
+
+    def call_execute(self, timeout_s=120.0):
+        client = self.client_node.create_client(Trigger, '/executor/execute_grasp')
+        assert client.wait_for_service(timeout_sec=20.0)
+        future = client.call_async(Trigger.Request())
+        deadline = time.monotonic() + timeout_s
+        while not future.done() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert future.done(), 'execute_grasp did not answer'
+        return future.result()
+
+    def close(self):
+        self.executor.shutdown(timeout_sec=5.0)
+        self.thread.join(timeout=5.0)
+        for node in (self.fake, self.executor_node, self.client_node):
+            node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+
+def _pose_msg(position, rotation, frame_id, stamp):
+    header = common.make_header(frame_id, stamp)
+    return common.pose_stamped(position, rotation, header)
+
+
+def _wait_for(predicate, timeout_s=30.0):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def test_trajectory_message_round_trip():
+    trajectory = Trajectory(['a', 'b'], np.array([0.0, 0.5, 1.25]), np.array([[0.0, 1.0], [0.5, 1.5], [1.0, 2.0]]),
+                            np.array([[0.0, 0.0], [1.0, 1.0], [0.0, 0.0]]))
+    msg = trajectory_to_msg(trajectory)
+    back = msg_to_trajectory(msg, ['b', 'a'])   # reordered by name
+    np.testing.assert_allclose(back.times, trajectory.times)
+    np.testing.assert_allclose(back.positions, trajectory.positions[:, ::-1])
+    with pytest.raises(InputError, match='lacks joints'):
+        msg_to_trajectory(msg, ['a', 'c'])
+
+
+def test_executor_grasps_through_topics_and_refuses_stale_poses():
+    world, robot, position, rotation = _graspable_scene('pr2')
+    graph = Graph('pr2', world)
+    try:
+        states, images = [], []
+        graph.client_node.create_subscription(JointState, '/joint_states', states.append, common.SENSOR_QOS)
+        graph.client_node.create_subscription(Image, '/hand_camera/image_raw', images.append, common.SENSOR_QOS)
+        assert _wait_for(lambda: len(states) > 5 and images)
+        assert states[-1].name[:7] == robot.joint_names and states[-1].name[7] == 'l_gripper_joint'
+        assert (images[-1].width, images[-1].height) == (320, 200)
+
+        # no grasp pose yet: a clear refusal
+        response = graph.call_execute()
+        assert not response.success and 'no grasp pose' in response.message
+
+        publisher = graph.client_node.create_publisher(PoseStamped, '/grasp/pose', common.RESULT_QOS)
+        now = graph.client_node.get_clock().now().nanoseconds * 1e-9
+        publisher.publish(_pose_msg(position, rotation, robot.base_frame, now - 60.0))
+        assert _wait_for(lambda: 'pose' in graph.executor_node._poses)
+        response = graph.call_execute()
+        assert not response.success and response.message.startswith('refused: stale')
+
+        below = position.copy()
+        below[2] = robot.definition.table_height - 0.1
+        publisher.publish(_pose_msg(below, rotation, robot.base_frame, now))
+        assert _wait_for(lambda: graph.executor_node._poses['pose'].pose.position.z < robot.definition.table_height)
+        response = graph.call_execute()
+        assert not response.success and 'below_table' in response.message
+        assert graph.executor_node.commands_sent == 0   # refusals never move the arm
+
+        now = graph.client_node.get_clock().now().nanoseconds * 1e-9
+        publisher.publish(_pose_msg(position, rotation, robot.base_frame, now))
+        assert _wait_for(lambda: graph.executor_node._poses['pose'].pose.position.z > robot.definition.table_height)
+        response = graph.call_execute()
+        assert response.success, response.message
+        summary = json.loads(response.message)
+        assert summary['stage'] == 'done' and summary['profile'] == 'pr2'
+        assert graph.fake.trajectories_received >= 3 and graph.fake.rejected == 0
+        assert graph.fake.sim.holding_object()
+        q = graph.fake.sim.joint_positions()
+        assert robot.within_limits(q)
+    finally:
+        graph.close()
+        world.close()
