@@ -24,7 +24,7 @@ from deepgrasp_ros.sim.objects import OBJECT_SETS, catalogue, graspable_scale, o
 
 GENERATOR_VERSION = 'deepgrasp_ros.sim 1'
 FIRST_IMAGE_NUMBER = 100           # Cornell numbering starts at pcd0100
-MAX_SCENE_ATTEMPTS = 8
+MAX_SCENE_ATTEMPTS = 12   # 4 drops as planned, 4 with the object scaled down, 4 with another object
 
 
 @dataclass(frozen=True)
@@ -108,11 +108,17 @@ class _Generator:
         main = self.plan[index]
         for attempt in range(MAX_SCENE_ATTEMPTS):
             rng = np.random.default_rng([recipe.seed, 2, index, attempt])
+            if attempt == 2 * MAX_SCENE_ATTEMPTS // 3:
+                # this object gives no graspable pose at its size: use another one for this image (recorded)
+                main = int(rng.choice([i for i in self.pool if i != main]))
             others = [int(i) for i in rng.permutation([i for i in self.pool if i != main])
                       [:recipe.objects_per_scene - 1]]
             ids = [main] + others
             looks = [object_appearance(recipe, i) for i in ids]
-            world.new_scene(seed=int(rng.integers(2 ** 31)), object_ids=ids, scales=[s for s, _ in looks],
+            scales = [s for s, _ in looks]
+            if MAX_SCENE_ATTEMPTS // 3 <= attempt < 2 * MAX_SCENE_ATTEMPTS // 3:
+                scales[0] *= 0.8 ** (attempt - MAX_SCENE_ATTEMPTS // 3 + 1)   # too wide to grasp: a smaller copy
+            world.new_scene(seed=int(rng.integers(2 ** 31)), object_ids=ids, scales=scales,
                             colors=[c for _, c in looks])
             frame = world.render()
             labels = world.labels_for_frame(frame, n_positive=recipe.positives_per_image,
@@ -123,7 +129,7 @@ class _Generator:
                 break
         else:
             raise RuntimeError(f'image {number}: no scene with both a positive and a negative grasp after '
-                               f'{MAX_SCENE_ATTEMPTS} drops of object {main}')
+                               f'{MAX_SCENE_ATTEMPTS} drops of object {self.plan[index]} and a replacement')
         background = world.render_background()
         folder = image_dir(self.root, number)
         folder.mkdir(parents=True, exist_ok=True)

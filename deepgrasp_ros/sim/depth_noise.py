@@ -78,7 +78,7 @@ class StructuredLightNoise:
         return blocked
 
     def _edges(self, depth: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        """Random loss of depth in a one-pixel band at depth discontinuities (scaled with z squared)."""
+        """Random loss of depth in a band of a few pixels at depth discontinuities (threshold scaled with z squared)."""
         d = np.where(np.isfinite(depth), depth, 0.0).astype(np.float32)
         kernel = np.ones((3, 3), np.uint8)
         local_max = cv2.dilate(d, kernel)
@@ -86,6 +86,7 @@ class StructuredLightNoise:
         local_min = cv2.erode(masked, kernel)
         z = np.where(np.isfinite(depth), depth, 1.0)
         jump = (local_max - local_min) > self.edge_jump_m * z * z
+        jump = cv2.dilate(jump.astype(np.uint8), kernel).astype(bool)  # the correlation window spans a few pixels
         return jump & (rng.random(depth.shape) < self.edge_drop_probability)
 
     def _grazing(self, depth: np.ndarray, fx: float) -> np.ndarray:

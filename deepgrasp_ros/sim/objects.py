@@ -65,6 +65,23 @@ def random_urdf_spec(number: int) -> ObjectSpec:
     return ObjectSpec(number, f'random_urdf_{number:03d}', mesh, mesh)
 
 
+def _read_extents(spec: ObjectSpec) -> np.ndarray:
+    vertices = []
+    with open(os.path.join(pybullet_data_path(), spec.collision_mesh)) as handle:
+        for line in handle:
+            if line.startswith('v '):
+                vertices.append([float(x) for x in line.split()[1:4]])
+    v = np.asarray(vertices, dtype=np.float64).reshape(-1, 3) * np.asarray(spec.base_scale)
+    return v.max(axis=0) - v.min(axis=0) if len(v) else np.full(3, np.nan)
+
+
+def _usable(spec: ObjectSpec) -> bool:
+    """Meshes with broken vertices (random_urdfs/168 has NaN) or plate-like ones (thinner than 1/12 of their
+    length: no parallel-jaw grasp from the table top) are left out of every set."""
+    e = np.sort(_read_extents(spec))
+    return bool(np.all(np.isfinite(e)) and e[0] > 0 and e[2] / e[0] <= 12.0)
+
+
 @functools.lru_cache(maxsize=None)
 def catalogue() -> dict[int, ObjectSpec]:
     """All objects by id (random_urdfs whose mesh exists on this machine, plus the household table)."""
@@ -72,7 +89,7 @@ def catalogue() -> dict[int, ObjectSpec]:
     specs = {}
     for number in range(1000):
         spec = random_urdf_spec(number)
-        if os.path.isfile(os.path.join(root, spec.visual_mesh)):
+        if os.path.isfile(os.path.join(root, spec.visual_mesh)) and _usable(spec):
             specs[number] = spec
     for object_id, name, visual, collision, base_scale in _HOUSEHOLD:
         if os.path.isfile(os.path.join(root, visual)) and os.path.isfile(os.path.join(root, collision)):
@@ -97,25 +114,18 @@ def object_ids(object_set: str) -> list[int]:
 @functools.lru_cache(maxsize=None)
 def mesh_extents(object_id: int) -> np.ndarray:
     """Axis-aligned size (3,) of the collision mesh after base_scale, in mesh units (read from the OBJ vertices)."""
-    spec = catalogue()[object_id]
-    vertices = []
-    with open(os.path.join(pybullet_data_path(), spec.collision_mesh)) as handle:
-        for line in handle:
-            if line.startswith('v '):
-                vertices.append([float(x) for x in line.split()[1:4]])
-    v = np.asarray(vertices, dtype=np.float64) * np.asarray(spec.base_scale)
-    return v.max(axis=0) - v.min(axis=0)
+    return _read_extents(catalogue()[object_id])
 
 
 def graspable_scale(object_id: int, rng: np.random.Generator) -> float:
     """A uniform scale that makes the object tabletop-graspable (about 2 to 20 cm).
 
-    The middle extent (the usual grasp cross-section) is drawn from 2..6 cm; the scale is then limited so that the
+    The middle extent (the usual grasp cross-section) is drawn from 3..6.5 cm; the scale is then limited so that the
     longest side stays under 20 cm and the shortest over 1.5 cm, which keeps most objects graspable by an 8 cm
     gripper while their overall sizes span the 2..20 cm range of the issue.
     """
     e = np.sort(mesh_extents(object_id))
-    scale = rng.uniform(0.02, 0.06) / max(e[1], 1e-9)
+    scale = rng.uniform(0.03, 0.065) / max(e[1], 1e-9)
     scale = min(scale, 0.20 / max(e[2], 1e-9))
     if e[0] * scale < 0.015 and e[2] * 0.015 / max(e[0], 1e-9) <= 0.20:
         scale = 0.015 / max(e[0], 1e-9)  # a flat object would be too thin to see in the depth image

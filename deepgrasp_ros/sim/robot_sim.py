@@ -49,6 +49,7 @@ class RobotSim:
         self.commanded_width = profile.open_width_m
         self._initial_heights = {}
         self._active = None
+        self.closing_tool_position = None
         self.place_gripper()
         self.remember_objects()
 
@@ -58,6 +59,11 @@ class RobotSim:
         position, rotation = self.robot.forward_kinematics(self.q if q is None else q)
         world_position = self.world_T_base[:3, :3] @ position + self.world_T_base[:3, 3] + self.position_error
         return world_position, self.world_T_base[:3, :3] @ rotation
+
+    def tool_position_base(self) -> np.ndarray:
+        """The real tool position (with the arm's error) in the robot base frame."""
+        position, _ = self.tool_pose_world()
+        return self.base_T_world[:3, :3] @ position + self.base_T_world[:3, 3]
 
     def gripper_pose_world(self, q=None) -> tuple[np.ndarray, np.ndarray]:
         position, rotation = self.tool_pose_world(q)
@@ -122,6 +128,7 @@ class RobotSim:
         """Open to width_m, or close with the setting's force when width_m is the closed width."""
         self.commanded_width = float(width_m)
         if width_m <= self.profile.closed_width_m + 1e-6:
+            self.closing_tool_position = self.tool_position_base()   # where the fingers really close
             self.gripper.close()
         else:
             self.gripper.set_opening(width_m, instant=False)
