@@ -65,14 +65,22 @@ def random_urdf_spec(number: int) -> ObjectSpec:
     return ObjectSpec(number, f'random_urdf_{number:03d}', mesh, mesh)
 
 
-def _read_extents(spec: ObjectSpec) -> np.ndarray:
+def _read_bounds(spec: ObjectSpec) -> tuple[np.ndarray, np.ndarray]:
+    """(min, max) corners of the collision mesh's vertices after base_scale, in mesh units."""
     vertices = []
     with open(os.path.join(pybullet_data_path(), spec.collision_mesh)) as handle:
         for line in handle:
             if line.startswith('v '):
                 vertices.append([float(x) for x in line.split()[1:4]])
     v = np.asarray(vertices, dtype=np.float64).reshape(-1, 3) * np.asarray(spec.base_scale)
-    return v.max(axis=0) - v.min(axis=0) if len(v) else np.full(3, np.nan)
+    if not len(v):
+        return np.full(3, np.nan), np.full(3, np.nan)
+    return v.min(axis=0), v.max(axis=0)
+
+
+def _read_extents(spec: ObjectSpec) -> np.ndarray:
+    low, high = _read_bounds(spec)
+    return high - low
 
 
 def _usable(spec: ObjectSpec) -> bool:
@@ -115,6 +123,13 @@ def object_ids(object_set: str) -> list[int]:
 def mesh_extents(object_id: int) -> np.ndarray:
     """Axis-aligned size (3,) of the collision mesh after base_scale, in mesh units (read from the OBJ vertices)."""
     return _read_extents(catalogue()[object_id])
+
+
+@functools.lru_cache(maxsize=None)
+def mesh_center(object_id: int) -> np.ndarray:
+    """Centre (3,) of the mesh's bounding box in mesh units: some meshes (the toys) sit far from their origin."""
+    low, high = _read_bounds(catalogue()[object_id])
+    return 0.5 * (low + high)
 
 
 def graspable_scale(object_id: int, rng: np.random.Generator) -> float:

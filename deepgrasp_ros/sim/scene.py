@@ -10,8 +10,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from deepgrasp_ros.sim.objects import (ObjectSpec, catalogue, graspable_scale, mesh_extents, pybullet_data_path,
-                                       random_color)
+from deepgrasp_ros.sim.objects import (ObjectSpec, catalogue, graspable_scale, mesh_center, mesh_extents,
+                                       pybullet_data_path, random_color)
 
 TABLE_HEIGHT_M = 0.0
 TABLE_HALF_SIZE_M = (1.2, 1.2, 0.04)
@@ -71,10 +71,13 @@ def add_object(client, spec: ObjectSpec, scale: float, color, position, orientat
     """Create one object body (mesh from pybullet_data, rescaled) at a pose."""
     root = pybullet_data_path()
     mesh_scale = [float(scale * s) for s in spec.base_scale]
+    # the body origin is the centre of the mesh's bounding box (so drop heights are right for offset meshes)
+    offset = (-mesh_center(spec.object_id) * scale).tolist()
     col = client.createCollisionShape(client.GEOM_MESH, fileName=os.path.join(root, spec.collision_mesh),
-                                      meshScale=mesh_scale)
+                                      meshScale=mesh_scale, collisionFramePosition=offset)
     vis = client.createVisualShape(client.GEOM_MESH, fileName=os.path.join(root, spec.visual_mesh),
-                                   meshScale=mesh_scale, rgbaColor=list(color), specularColor=[0.2, 0.2, 0.2])
+                                   meshScale=mesh_scale, rgbaColor=list(color), specularColor=[0.2, 0.2, 0.2],
+                                   visualFramePosition=offset)
     extents = mesh_extents(spec.object_id) * scale
     # mass from the bounding box at a light-plastic density (half the box is material), kept in a graspable range
     mass = float(np.clip(0.5 * density * float(np.prod(extents)), 0.03, 0.4))
@@ -101,7 +104,7 @@ def drop_objects(client, object_ids: list[int], rng: np.random.Generator, scales
         color = colors[index] if colors is not None else random_color(rng)
         radius = 0.0 if len(object_ids) == 1 else spread_m * math.sqrt(rng.uniform(0.15, 1.0))
         angle = rng.uniform(-math.pi, math.pi)
-        height = float(np.max(mesh_extents(object_id)) * scale) * 0.75 + 0.01 + 0.12 * index
+        height = 0.5 * float(np.linalg.norm(mesh_extents(object_id)) * scale) + 0.005 + 0.12 * index
         position = [radius * math.cos(angle) + rng.normal(0, 0.01), radius * math.sin(angle) + rng.normal(0, 0.01),
                     TABLE_HEIGHT_M + height]
         placed.append(add_object(client, spec, scale, color, position, random_quaternion(rng), index + 1))
