@@ -84,6 +84,7 @@ class SequenceResult:
     servo: ServoResult | None = None
     advance_m: float = float('nan')
     events: list = field(default_factory=list)
+    plan: GraspPlan | None = field(default=None, repr=False)
 
     def as_dict(self) -> dict:
         servo = None
@@ -202,7 +203,7 @@ class GraspSequence:
         events = [] if events is None else events
 
         def fail(stage, reason, servo_result=None):
-            return SequenceResult(False, stage, reason, True, servo_result, plan.advance_m, events)
+            return SequenceResult(False, stage, reason, True, servo_result, plan.advance_m, events, plan)
 
         arm.set_gripper(profile.open_width_m)
         for trajectory in plan.transfer:
@@ -242,7 +243,7 @@ class GraspSequence:
                         f'{s.hold_s:.0f} s', servo_result)
         events.append('held' if held else 'hold_unknown')
         reason = 'lifted and held' if held else 'sequence completed (the robot cannot tell whether it holds the object)'
-        return SequenceResult(bool(held), 'done', reason, True, servo_result, plan.advance_m, events)
+        return SequenceResult(bool(held), 'done', reason, True, servo_result, plan.advance_m, events, plan)
 
     def _servo(self, plan: GraspPlan, arm: ArmInterface) -> tuple[ServoResult, np.ndarray]:
         """Run the hand-camera loop at the pre-grasp; returns the result and the total base-frame correction."""

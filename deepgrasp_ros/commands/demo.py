@@ -1,0 +1,365 @@
+"""`deepgrasp demo`: the paper's robotic experiment on the simulated world, learned detector against the control.
+
+Per trial (DESIGN.md section 8, paper "Robotic Experiments"): a new scene with one object in the workspace, a
+background frame of the empty table, depth segmentation, the detection (the shipped model, the robot profile's
+search space), the grasp pose, and the executed grasp (pre-grasp 10 cm back, hand-camera servoing on Baxter, advance
+14 cm, close, lift 30 cm, hold 1 s) by the fake robot in physics. The control baseline (a fixed-size rectangle at the
+object's centroid, plates along its principal axis) runs on the same scene from the same saved physics state.
+
+As in the paper, only scenes with at least one viable grasp count: a scene whose object no oracle grasp can lift
+with this gripper setting (the paper's "not graspable even when given a hand-chosen grasp") is redrawn and counted
+as skipped. The paper's Baxter missed poses by up to 2 cm; the fake Baxter gets a random lateral arm error of up to
+`--arm-error` (default 2 cm; the PR2 0.5 cm, "precise to within 0.5 cm"), which its visual servoing must remove.
+
+The pipeline runs in-process, calling the same core functions as the nodes (segmentation, detector, grasp pose,
+grasp sequence) and the fake robot's physics class; `deepgrasp run` is the node graph for live use.
+"""
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from deepgrasp_ros.errors import InputError
+
+# The paper's numbers (Tables V and VI, and the control experiment in "Robotic Experiments").
+PAPER_SUCCESS = {'baxter_wide': 0.84, 'baxter_thin': 0.84, 'pr2': 0.89, 'control': 0.31}
+ARM_ERROR_DEFAULT = {'baxter': 0.02, 'pr2': 0.005}
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser(
+        'demo', help='the robotic grasping experiment on the simulated world (learned detector vs. control)',
+        description='Runs N grasp trials on the simulated table: each trial detects a grasp with the model, '
+                    'converts it to a pose, and executes the paper\'s sequence with the fake robot in physics; the '
+                    'control baseline (fixed-size rectangle at the object centroid along its principal axis) runs '
+                    'on the same scenes. Prints one line per trial and a success table per object family.')
+    parser.add_argument('--robot', default='baxter_wide', help='robot profile: baxter_wide | baxter_thin | pr2')
+    parser.add_argument('--trials', type=int, default=10, help='number of counted trials (default 10)')
+    parser.add_argument('--objects', default='test', choices=['train', 'test', 'all'],
+                        help='object set: test = the reserved objects 900-999 never used in training (default)')
+    parser.add_argument('--model', default='default', help="model directory, or 'default' for the shipped model")
+    parser.add_argument('--mode', default='cascade', help='detector mode: cascade | exhaustive | single_small | '
+                        'single_large | chance (chance needs no model)')
+    parser.add_argument('--seed', type=int, default=0, help='seed of the scenes and arm errors (default 0)')
+    parser.add_argument('--arm-error', type=float, default=None,
+                        help='largest lateral arm position error in metres (default: Baxter 0.02, PR2 0.005)')
+    parser.add_argument('--no-baseline', action='store_true', help='skip the control baseline')
+    parser.add_argument('--max-scene-attempts', type=int, default=None,
+                        help='give up after this many scenes (default 4 x trials)')
+    parser.add_argument('--json', metavar='PATH', help='write the results as JSON to PATH')
+    parser.set_defaults(func=run)
+
+
+# ---------------------------------------------------------------------------------------------- trial pieces
+def object_family(extents_m: np.ndarray) -> str:
+    """A shape family from the placed object's size (sorted extents), standing in for the paper's categories."""
+    e = np.sort(np.asarray(extents_m, dtype=float))
+    if e[0] < 0.025:
+        return 'flat'
+    if e[2] > 2.5 * e[1]:
+        return 'long'
+    if e[1] > 0.06:
+        return 'bulky'
+    return 'compact'
+
+
+def control_rectangle(object_mask: np.ndarray, width_px: float, height_px: float) -> np.ndarray:
+    """The paper's control: a fixed-size rectangle at the object's centroid, the gripper plates parallel to the
+    object's principal axis (so the closing direction runs across it)."""
+    from deepgrasp_ros.core.rectangles import rectangle_corners
+    rows, cols = np.nonzero(object_mask)
+    if len(rows) < 3:
+        raise InputError('control baseline: the object mask has fewer than 3 pixels')
+    points = np.column_stack([cols, rows]).astype(float)
+    centre = points.mean(axis=0)
+    covariance = np.cov((points - centre).T)
+    _, vectors = np.linalg.eigh(covariance)
+    principal = vectors[:, -1]
+    closing_angle = math.atan2(principal[1], principal[0]) + math.pi / 2.0
+    return rectangle_corners(centre[0], centre[1], closing_angle, width_px, height_px)
+
+
+@dataclass
+class Attempt:
+    """One method's grasp on one scene."""
+
+    method: str
+    score: float | None = None
+    rectangle: list | None = None
+    ik_ok: bool | None = None
+    servo_error_mm: float | None = None
+    lifted: bool = False
+    stage: str = ''
+    reason: str = ''
+    detect_ms: float | None = None
+
+    def line(self) -> str:
+        parts = [f'score {self.score:+.2f}' if self.score is not None else 'score   -  ']
+        parts.append('IK ok' if self.ik_ok else ('IK FAIL' if self.ik_ok is False else 'IK -'))
+        parts.append(f'servo {self.servo_error_mm:4.1f} mm' if self.servo_error_mm is not None else 'servo   -   ')
+        parts.append('LIFTED' if self.lifted else f'failed ({self.stage}: {self.reason})')
+        return ', '.join(parts)
+
+
+@dataclass
+class TrialRecord:
+    index: int
+    scene_seed: int
+    object_id: int
+    object_name: str
+    family: str
+    arm_error_m: list
+    attempts: dict = field(default_factory=dict)
+
+    def as_dict(self) -> dict:
+        return {'trial': self.index, 'scene_seed': self.scene_seed, 'object_id': self.object_id,
+                'object': self.object_name, 'family': self.family, 'arm_error_m': self.arm_error_m,
+                **{name: vars(attempt) for name, attempt in self.attempts.items()}}
+
+
+class DemoRunner:
+    """Everything one demo run shares: the world, the robot, the detector, the sequence."""
+
+    def __init__(self, robot_profile: str, objects: str, model: str, mode: str, seed: int,
+                 arm_error_m: float | None):
+        from deepgrasp_ros.core.grasp_sequence import GraspSequence
+        from deepgrasp_ros.core.kinematics import home_configuration, load_robot
+        from deepgrasp_ros.core.robot_profiles import load_robot_profile
+        from deepgrasp_ros.sim.robot_sim import base_pose_for_world
+        from deepgrasp_ros.sim.world import SimWorld
+
+        self.profile = load_robot_profile(robot_profile)
+        self.robot = load_robot(self.profile.robot)
+        self.home = home_configuration(self.robot)
+        self.sequence = GraspSequence(self.robot, self.profile)
+        self.world_T_base = base_pose_for_world(self.robot)
+        self.base_T_world = np.linalg.inv(self.world_T_base)
+        self.arm_error_m = ARM_ERROR_DEFAULT[self.profile.robot] if arm_error_m is None else float(arm_error_m)
+        if not (0.0 <= self.arm_error_m <= 0.05):
+            raise InputError(f'--arm-error must be between 0 and 0.05 m, got {self.arm_error_m}')
+        self.detector = self._load_detector(model, mode)
+        self.world = SimWorld(seed=seed, objects=objects, n_objects=1)
+        self.rng = np.random.default_rng([seed, 8])
+        from deepgrasp_ros.core.candidates import load_profile
+        search = load_profile(self.profile.detection_profile)
+        # control rectangle: the profile's widest opening and middle plate length (a fixed size, as in the paper)
+        self.control_size = (float(max(search.widths_px)), float(np.median(search.heights_px)))
+
+    def _load_detector(self, model: str, mode: str):
+        from deepgrasp_ros.core.detector import GraspDetector, load_detector
+        from deepgrasp_ros.resources import resolve_model_dir
+        if mode == 'chance':
+            return GraspDetector(None, profile=self.profile.detection_profile, mode='chance')
+        model_dir = resolve_model_dir(model)
+        if not (Path(model_dir) / 'manifest.json').is_file():
+            raise InputError(f'no trained model at {model_dir} (manifest.json missing): train one with '
+                             f'`deepgrasp train --data DIR --out MODEL_DIR` and pass --model MODEL_DIR, or use '
+                             f'--mode chance')
+        return load_detector(model_dir, profile=self.profile.detection_profile, mode=mode)
+
+    # ------------------------------------------------------------------ scenes
+    def graspable(self, frame) -> bool:
+        """At least one oracle grasp of this gripper setting lifts the object (physics from a saved state)."""
+        labels = [label for label in self.world.labels_for_frame(frame, spec=self.profile.gripper_setting)
+                  if label.positive]
+        for label in labels[:3]:
+            if self.world.execute_rectangle(frame, label.corners, self.profile.gripper_setting).success:
+                return True
+        return False
+
+    def new_scene(self):
+        """(frame, background, object mask, segmentation method) of a fresh scene, or None if unusable."""
+        from deepgrasp_ros.core.segmentation import segment_objects
+        self.world.new_scene()
+        frame = self.world.render()
+        if not self.graspable(frame):
+            return None
+        background = self.world.render_background()
+        segmentation = segment_objects(frame.color, frame.depth, frame.intrinsics, background.color,
+                                       background.depth)
+        if segmentation.count == 0:
+            return None
+        return frame, background, segmentation.labels == 1
+
+    # ------------------------------------------------------------------ one method on one scene
+    def attempt(self, method: str, frame, background, mask, arm_error) -> Attempt:
+        from deepgrasp_ros.core.grasp_pose import grasp_pose_from_rectangle
+        from deepgrasp_ros.core.grasp_sequence import GraspTarget
+        from deepgrasp_ros.core.rgbd import backproject
+        from deepgrasp_ros.core.transforms import transform_points
+        from deepgrasp_ros.sim.robot_sim import RobotSim
+
+        result = Attempt(method)
+        try:
+            if method == 'learned':
+                start = time.perf_counter()
+                detection = self.detector.detect(frame.color, frame.depth, mask=mask, intrinsics=frame.intrinsics,
+                                                 top_k=5)
+                result.detect_ms = round((time.perf_counter() - start) * 1e3, 1)
+                candidates = list(zip(detection.rectangles, [float(s) for s in detection.scores]))
+            else:
+                candidates = [(control_rectangle(mask, *self.control_size), None)]
+        except InputError as error:
+            result.stage, result.reason = 'detection', str(error)
+            return result
+        pose = None
+        for corners, score in candidates:  # the best rectangle that gives a pose (as the detection node does)
+            try:
+                pose = grasp_pose_from_rectangle(corners, frame.depth, frame.intrinsics)
+            except InputError as error:
+                result.reason = str(error)
+                continue
+            result.score, result.rectangle = score, np.round(corners, 1).tolist()
+            break
+        if pose is None:
+            result.stage = 'grasp_pose'
+            return result
+        base_T_camera = self.base_T_world @ frame.world_T_camera   # the sim's exact extrinsic
+        base_pose = pose.transformed(base_T_camera, self.robot.base_frame)
+        rows, cols = np.nonzero(mask & np.isfinite(frame.depth))
+        points = transform_points(base_T_camera, backproject(cols, rows, frame.depth[rows, cols], frame.intrinsics))
+        target = GraspTarget(base_pose.position, base_pose.rotation, object_points=points,
+                             object_rgb=frame.color[mask].mean(axis=0))
+        sim = RobotSim(self.world, self.robot, self.profile, self.world_T_base, self.home,
+                       position_error_m=arm_error, plate_length_m=float(np.clip(pose.height_m, 0.01, 0.04))
+                       if math.isfinite(pose.height_m) else 0.02)
+        try:
+            outcome = self.sequence.run(target, sim)
+        finally:
+            closing = sim.closing_tool_position
+            sim.remove()
+        result.ik_ok, result.lifted = outcome.ik_ok, bool(outcome.success)
+        result.stage, result.reason = ('done', 'lifted and held') if outcome.success else (outcome.stage,
+                                                                                          outcome.reason)
+        if closing is not None and outcome.plan is not None:
+            approach = base_pose.rotation[:, 0]
+            offset = closing - outcome.plan.final
+            if outcome.servo is not None:   # servoing moved the whole approach line: measure against the grasp
+                result.servo_error_mm = round(1e3 * float(np.linalg.norm(offset - offset.dot(approach) * approach)),
+                                              2)
+        return result
+
+    def trial(self, index: int, methods: list[str]) -> TrialRecord | None:
+        scene = self.new_scene()
+        if scene is None:
+            return None
+        frame, background, mask = scene
+        placed = self.world.objects[0]
+        from deepgrasp_ros.sim.objects import mesh_extents
+        angle = self.rng.uniform(-math.pi, math.pi)
+        magnitude = self.rng.uniform(0.0, self.arm_error_m)
+        arm_error = np.array([magnitude * math.cos(angle), magnitude * math.sin(angle), 0.0])
+        record = TrialRecord(index, int(frame.scene_seed), int(placed.spec.object_id), placed.spec.name,
+                             object_family(mesh_extents(placed.spec.object_id) * placed.scale),
+                             np.round(arm_error, 4).tolist())
+        client = self.world.client
+        state = client.saveState()
+        try:
+            for method in methods:
+                client.restoreState(state)
+                record.attempts[method] = self.attempt(method, frame, background, mask, arm_error)
+        finally:
+            client.restoreState(state)
+            client.removeState(state)
+        return record
+
+
+# ---------------------------------------------------------------------------------------------- reporting
+def summarise(records: list[TrialRecord], method: str) -> dict:
+    attempts = [r.attempts[method] for r in records if method in r.attempts]
+    successes = sum(a.lifted for a in attempts)
+    servo = [a.servo_error_mm for a in attempts if a.servo_error_mm is not None]
+    return {'trials': len(attempts), 'successes': successes,
+            'success_rate': successes / len(attempts) if attempts else 0.0,
+            'ik_failures': sum(a.ik_ok is False for a in attempts),
+            'median_servo_error_mm': float(np.median(servo)) if servo else None,
+            'failure_stages': _count([a.stage for a in attempts if not a.lifted])}
+
+
+def _count(values) -> dict:
+    counts = {}
+    for value in values:
+        counts[value] = counts.get(value, 0) + 1
+    return counts
+
+
+def family_table(records: list[TrialRecord], methods: list[str]) -> dict:
+    table = {}
+    for family in sorted({r.family for r in records}):
+        rows = [r for r in records if r.family == family]
+        table[family] = {'trials': len(rows), **{
+            method: round(sum(r.attempts[method].lifted for r in rows if method in r.attempts) / len(rows), 3)
+            for method in methods}}
+    return table
+
+
+def print_table(table: dict, methods: list[str], totals: dict) -> None:
+    header = f'{"family":<10} {"trials":>6} ' + ' '.join(f'{m + " %":>10}' for m in methods)
+    print(header)
+    print('-' * len(header))
+    for family, row in table.items():
+        print(f'{family:<10} {row["trials"]:>6} ' + ' '.join(f'{100 * row[m]:>10.0f}' for m in methods))
+    print('-' * len(header))
+    print(f'{"overall":<10} {totals[methods[0]]["trials"]:>6} '
+          + ' '.join(f'{100 * totals[m]["success_rate"]:>10.0f}' for m in methods))
+
+
+def run(args) -> int:
+    from tqdm import tqdm
+    if args.trials < 1:
+        raise InputError(f'--trials must be at least 1, got {args.trials}')
+    methods = ['learned'] + ([] if args.no_baseline else ['control'])
+    runner = DemoRunner(args.robot, args.objects, args.model, args.mode, args.seed, args.arm_error)
+    max_attempts = args.max_scene_attempts or 4 * args.trials
+    records: list[TrialRecord] = []
+    skipped = 0
+    start = time.perf_counter()
+    print(f'deepgrasp demo: {runner.profile.name} ({runner.profile.description}), objects {args.objects}, '
+          f'detector {args.mode}, arm error up to {100 * runner.arm_error_m:.1f} cm, '
+          f'servoing {"on" if runner.profile.visual_servoing else "off"}')
+    with tqdm(total=args.trials, unit='trial', leave=False) as bar:
+        for _ in range(max_attempts):
+            if len(records) == args.trials:
+                break
+            record = runner.trial(len(records) + 1, methods)
+            if record is None:
+                skipped += 1
+                continue
+            records.append(record)
+            bar.update(1)
+            lines = [f'trial {record.index:>3}/{args.trials} {record.object_name} ({record.family})']
+            lines += [f'    {m:<7} {record.attempts[m].line()}' for m in methods]
+            tqdm.write('\n'.join(lines))
+    runner.world.close()
+    if not records:
+        raise InputError(f'no usable scene in {max_attempts} attempts (no object the gripper could lift)')
+    totals = {m: summarise(records, m) for m in methods}
+    table = family_table(records, methods)
+    print()
+    print_table(table, methods, totals)
+    paper = PAPER_SUCCESS.get(runner.profile.name)
+    print(f'\nlearned {100 * totals["learned"]["success_rate"]:.0f}% of {len(records)} trials'
+          + (f', control {100 * totals["control"]["success_rate"]:.0f}%' if 'control' in totals else '')
+          + f' (paper: {100 * paper:.0f}% {runner.profile.robot}, control 31%); {skipped} ungraspable scene(s) '
+          f'redrawn, {time.perf_counter() - start:.0f} s')
+    if args.json:
+        learned = totals['learned']
+        payload = {
+            'robot': runner.profile.name, 'objects': args.objects, 'model': str(args.model), 'mode': args.mode,
+            'seed': args.seed, 'arm_error_max_m': runner.arm_error_m,
+            'visual_servoing': runner.profile.visual_servoing,
+            'trials': learned['trials'], 'successes': learned['successes'], 'success_rate': learned['success_rate'],
+            'learned': learned, 'baseline': totals.get('control'), 'per_family': table,
+            'skipped_scenes': skipped, 'paper': {'success_rate': paper, 'control_success_rate': 0.31},
+            'elapsed_s': round(time.perf_counter() - start, 1),
+            'trial_log': [r.as_dict() for r in records],
+        }
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(payload, indent=2))
+        print(f'wrote {args.json}')
+    return 0

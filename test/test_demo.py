@@ -1,0 +1,61 @@
+"""`deepgrasp demo`: the whole loop on the simulated world, its JSON contract, and its bad-input errors."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from deepgrasp_ros.cli import main
+from deepgrasp_ros.commands.demo import control_rectangle, object_family
+from deepgrasp_ros.core.rectangles import rectangle_params
+
+
+def test_demo_runs_trials_and_writes_the_contract_json(tmp_path, capsys):
+    out = tmp_path / 'demo.json'
+    # chance mode needs no trained model, so this runs on a fresh checkout; the loop is the same for the model
+    status = main(['demo', '--robot', 'pr2', '--trials', '1', '--objects', 'train', '--mode', 'chance',
+                   '--seed', '3', '--json', str(out)])
+    assert status == 0
+    printed = capsys.readouterr().out
+    assert 'trial   1/1' in printed and 'overall' in printed
+    result = json.loads(out.read_text())
+    assert result['trials'] == 1 and result['robot'] == 'pr2'
+    assert 0 <= result['successes'] <= 1 and result['success_rate'] == result['successes']
+    baseline = result['baseline']
+    assert baseline['trials'] == 1 and baseline['success_rate'] == baseline['successes']
+    trial = result['trial_log'][0]
+    assert trial['object_id'] < 900 or trial['object_id'] >= 1000   # train objects only
+    for method in ('learned', 'control'):
+        attempt = trial[method]
+        assert isinstance(attempt['lifted'], bool)
+        assert attempt['lifted'] or attempt['reason']   # a failure always says why
+    assert set(result['per_family']) == {trial['family']}
+
+
+@pytest.mark.parametrize('argv, message', [
+    (['--trials', '0'], '--trials must be at least 1'),
+    (['--robot', 'ur5'], 'unknown robot profile'),
+    (['--model', '/nonexistent/model'], 'no trained model'),
+    (['--arm-error', '0.5', '--mode', 'chance'], '--arm-error'),
+])
+def test_demo_bad_arguments_are_one_line_errors(argv, message, capsys):
+    assert main(['demo', '--objects', 'train'] + argv) == 2
+    error = capsys.readouterr().err
+    assert message in error and 'Traceback' not in error
+
+
+def test_control_rectangle_closes_across_the_principal_axis():
+    mask = np.zeros((200, 300), dtype=bool)
+    mask[90:110, 50:250] = True                     # a long bar along x
+    cx, cy, angle, width, height = rectangle_params(control_rectangle(mask, 80, 30))
+    assert (cx, cy) == pytest.approx((149.5, 99.5))
+    assert abs(np.cos(angle)) < 1e-6                 # closing direction vertical: across the bar
+    assert (width, height) == pytest.approx((80, 30))
+
+
+def test_object_families():
+    assert object_family([0.01, 0.05, 0.06]) == 'flat'
+    assert object_family([0.03, 0.03, 0.12]) == 'long'
+    assert object_family([0.07, 0.08, 0.09]) == 'bulky'
+    assert object_family([0.03, 0.04, 0.05]) == 'compact'
