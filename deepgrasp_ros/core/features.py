@@ -30,6 +30,7 @@ the padding mask; colour is scaled Y / 255, U / 128, V / 128 as in the original.
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Sequence
@@ -43,6 +44,10 @@ PATCH = 24
 MASK_THRESHOLD = 0.75        # MASK_RSZ_THRESH / MASK_THRESH of the original
 OUTLIER_STD_CUTOFF = 4.0     # removeOutliers.m stdCutoff
 OUTLIER_PASSES = 2
+# Deliberate difference: a pixel is an outlier only when it is also at least this far from the image mean. The
+# original's bare 4-sigma rule assumes the depth of a Cornell frame varies a lot (slanted table, floor); over a flat
+# table seen from above (the simulator, a robot's table) sigma is a few mm and the object itself would be removed.
+OUTLIER_MIN_DEVIATION_MM = 250.0
 COLOR_SCALE = (255.0, 128.0, 128.0)  # Y / 255, U / 128, V / 128 (getNewFeatFromRGBD.m)
 DEPTH_SCALE_MM = -1000.0     # metres -> mm, negated so that larger = closer (SIGN = -1 of the Kinect path)
 
@@ -113,7 +118,8 @@ class PreparedFrame:
 
 
 def _remove_outliers(depth: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The original's 4-sigma outlier removal, twice, over the whole image; returns zero-mean depth and new mask."""
+    """The original's 4-sigma outlier removal, twice, over the whole image (with the OUTLIER_MIN_DEVIATION_MM floor);
+    returns zero-mean depth and the new valid mask."""
     depth = depth.astype(np.float64)
     valid = valid.copy()
     for _ in range(OUTLIER_PASSES):
@@ -122,7 +128,7 @@ def _remove_outliers(depth: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, 
             break
         centred = depth - values.mean()
         std = centred[valid].std(ddof=1)
-        valid &= np.abs(centred) <= OUTLIER_STD_CUTOFF * std
+        valid &= np.abs(centred) <= max(OUTLIER_STD_CUTOFF * std, OUTLIER_MIN_DEVIATION_MM)
         depth = centred
     if valid.any():
         depth = depth - depth[valid].mean()
@@ -231,33 +237,72 @@ def _pad_start(n: int) -> int:
     return int(math.floor((PATCH - n) / 2.0 + 0.5))
 
 
-def patches_to_features(patches: np.ndarray) -> FeatureBatch:
-    """(N, 8, nh, nw) aligned patches of one size (depth, Y, U, V, valid, nx, ny, nz) -> FeatureBatch.
+@functools.lru_cache(maxsize=1024)
+def resize_matrix(n_in: int, n_out: int) -> np.ndarray:
+    """(n_out, n_in) float64 weights of torch's antialiased bicubic resize along one axis (align_corners=False).
 
-    Resizes keeping the aspect ratio (bicubic, antialiased), pads centred with zeros and applies the masks.
+    The 2-D resize is separable, so both paths apply it as two small matrix products: the fast path can then share
+    the column pass of all boxes of one width on a canvas, instead of resizing every box separately (torch's own
+    antialiased kernel costs about 0.2 ms per box, far too slow for tens of thousands of candidates).
     """
     import torch
     import torch.nn.functional as F
 
-    n, _, nh, nw = patches.shape
-    rh, rw = fitted_size(nh, nw)
-    tensor = torch.from_numpy(np.ascontiguousarray(patches, dtype=np.float32))
-    if (rh, rw) != (nh, nw):
-        tensor = F.interpolate(tensor, size=(rh, rw), mode='bicubic', align_corners=False, antialias=True)
-    resized = tensor.numpy()
+    if n_in == n_out:
+        return np.eye(n_in)
+    # resizing the identity along its columns only: row i becomes the resized unit vector e_i
+    eye = torch.eye(n_in, dtype=torch.float64)[None, None]
+    resized = F.interpolate(eye, size=(n_in, n_out), mode='bicubic', align_corners=False, antialias=True)[0, 0]
+    return np.ascontiguousarray(resized.numpy().T)
+
+
+def _resize_columns(planes: np.ndarray, n_out: int) -> tuple[np.ndarray, np.ndarray]:
+    """Column pass of (..., 8, rows, n_in) planes -> (depth float64 (..., rows, n_out), rest float32 (..., 7, ...)).
+
+    Depth (mm, magnitudes up to 1e3) is resized in float64 so that the two paths, which sum in different orders,
+    agree far below 1e-5; the other planes are O(1) to O(255) and stay float32.
+    """
+    a = resize_matrix(planes.shape[-1], n_out)
+    depth = planes[..., 0, :, :].astype(np.float64) @ a.T
+    rest = planes[..., 1:, :, :] @ a.T.astype(np.float32)
+    return depth, rest
+
+
+def _resize_rows(depth: np.ndarray, rest: np.ndarray, n_out: int) -> tuple[np.ndarray, np.ndarray]:
+    """Row pass of column-resized planes (..., n_in, cols) -> (..., n_out, cols)."""
+    a = resize_matrix(depth.shape[-2], n_out)
+    return a @ depth, a.astype(np.float32) @ rest
+
+
+def _assemble(depth: np.ndarray, rest: np.ndarray) -> FeatureBatch:
+    """Resized planes (N, rh, rw) depth and (N, 7, rh, rw) Y, U, V, valid, nx, ny, nz -> padded, masked batch."""
+    n, rh, rw = depth.shape
     r0, c0 = _pad_start(rh), _pad_start(rw)
     values = np.zeros((n, len(CHANNELS), PATCH, PATCH), np.float32)
     mask = np.zeros((n, len(CHANNELS), PATCH, PATCH), bool)
-    window = (slice(None), slice(None), slice(r0, r0 + rh), slice(c0, c0 + rw))
-    depth_valid = resized[:, _VALID] > MASK_THRESHOLD
-    mask[window[0], 0, window[2], window[3]] = depth_valid
-    mask[window[0], 4:7, window[2], window[3]] = depth_valid[:, None]
-    mask[window[0], 1:4, window[2], window[3]] = True
-    values[window[0], 0, window[2], window[3]] = resized[:, 0] * depth_valid
+    rows, cols = slice(r0, r0 + rh), slice(c0, c0 + rw)
+    depth_valid = rest[:, _VALID - 1] > MASK_THRESHOLD
+    mask[:, 0, rows, cols] = depth_valid
+    mask[:, 4:7, rows, cols] = depth_valid[:, None]
+    mask[:, 1:4, rows, cols] = True
+    values[:, 0, rows, cols] = depth * depth_valid
     for k, scale in enumerate(COLOR_SCALE):
-        values[window[0], 1 + k, window[2], window[3]] = resized[:, 1 + k] / np.float32(scale)
-    values[window[0], 4:7, window[2], window[3]] = resized[:, 5:8] * depth_valid[:, None]
+        values[:, 1 + k, rows, cols] = rest[:, k] * np.float32(1.0 / scale)
+    values[:, 4:7, rows, cols] = rest[:, 4:7] * depth_valid[:, None]
     return FeatureBatch(values, mask)
+
+
+def patches_to_features(patches: np.ndarray) -> FeatureBatch:
+    """(N, 8, nh, nw) aligned patches of one size (depth, Y, U, V, valid, nx, ny, nz) -> FeatureBatch.
+
+    Resizes keeping the aspect ratio (antialiased bicubic, `resize_matrix`), pads centred with zeros and applies
+    the masks.
+    """
+    _, _, nh, nw = patches.shape
+    rh, rw = fitted_size(nh, nw)
+    depth, rest = _resize_columns(np.asarray(patches, dtype=np.float32), rw)
+    depth, rest = _resize_rows(depth, rest, rh)
+    return _assemble(depth, rest)
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -378,6 +423,7 @@ class RotatedCanvas:
         planes[5:8, 1:-1, 1:-1] = plate_aligned_normals(grid[0], np.float32(1.0), np.float32(1.0))
         self.planes = planes
         self.extra = {}
+        self._columns: dict = {}
         for name, image in (extra_planes or {}).items():
             self.extra[name] = _sample_image_bilinear(np.asarray(image, dtype=np.float32), xs, ys)
 
@@ -392,17 +438,48 @@ class RotatedCanvas:
         return np.stack([p1, p2, p3, p4], axis=1)
 
     def box_patches(self, rows: np.ndarray, cols: np.ndarray, h: int, w: int) -> np.ndarray:
-        """(N, 8, h, w) aligned patches of boxes of one size, sliced from the canvas."""
+        """(N, 8, h, w) aligned patches of boxes of one size, sliced from the canvas (what the reference samples)."""
         from numpy.lib.stride_tricks import sliding_window_view
 
         windows = sliding_window_view(self.planes, (h, w), axis=(1, 2))  # (8, Hc - h + 1, Wc - w + 1, h, w)
         return np.ascontiguousarray(np.moveaxis(windows[:, rows, cols], 0, 1))
 
-    def box_features(self, rows: np.ndarray, cols: np.ndarray, h: int, w: int) -> FeatureBatch:
-        """Features of boxes of one size; equal to extract_features(frame, box_corners(...)) to 1e-5."""
+    def _column_pass(self, col_starts: np.ndarray, w: int, rw: int):
+        """Column-resized windows of width w at the given column starts: depth (n, Hc, rw), rest (n, 7, Hc, rw)."""
+        key = (w, rw, col_starts.tobytes())
+        cached = self._columns.get(key)
+        if cached is None:
+            from numpy.lib.stride_tricks import sliding_window_view
+
+            windows = sliding_window_view(self.planes, w, axis=2)[:, :, col_starts]  # (8, Hc, n, w)
+            cached = _resize_columns(np.ascontiguousarray(np.moveaxis(windows, 2, 0)), rw)
+            self._columns[key] = cached
+        return cached
+
+    def box_features(self, rows, cols, h: int, w: int, column_grid=None) -> FeatureBatch:
+        """Features of boxes of one size; equal to extract_features(frame, box_corners(...)) to 1e-5.
+
+        The column pass (resizing along the closing direction) is computed once per width on the canvas for all
+        column starts of `column_grid` (a superset of `cols`, such as the scan grid; default: the unique `cols`)
+        and cached, so boxes of every height share it; the row pass runs per box. Both use the same resize
+        matrices as the reference path.
+        """
+        rows = np.asarray(rows, dtype=np.int64)
+        cols = np.asarray(cols, dtype=np.int64)
         if len(rows) == 0:
             return FeatureBatch.empty()
-        return patches_to_features(self.box_patches(np.asarray(rows), np.asarray(cols), h, w))
+        from numpy.lib.stride_tricks import sliding_window_view
+
+        rh, rw = fitted_size(h, w)
+        grid = np.unique(cols) if column_grid is None else np.asarray(column_grid, dtype=np.int64)
+        index = np.searchsorted(grid, cols)
+        if np.any(index >= len(grid)) or np.any(grid[np.minimum(index, len(grid) - 1)] != cols):
+            raise InputError('box columns must all lie on the given column grid')
+        depth_c, rest_c = self._column_pass(grid, w, rw)
+        depth = sliding_window_view(depth_c, h, axis=1)[index, rows]          # (N, rw, h)
+        rest = sliding_window_view(rest_c, h, axis=2)[index, :, rows]        # (N, 7, rw, h)
+        depth, rest = _resize_rows(np.swapaxes(depth, 1, 2), np.swapaxes(rest, 2, 3), rh)
+        return _assemble(depth, rest)
 
 
 def _sample_image_bilinear(image: np.ndarray, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:

@@ -1,0 +1,37 @@
+# Grasp detection search profiles (deepgrasp_ros.core.candidates.load_profile).
+#
+# The search is the original code's (original_code_facts.md section 6.2): rectangles at every angle of the list, with
+# their upper-left corner on a scan_step_px grid of the rotated object crop, every (height, width) pair of the lists
+# with width >= height ("rectangles taller than they were wide were ignored", paper section on Baxter), kept only when
+# at least object_fraction of the rectangle lies on the object mask dilated by mask_dilation_px and all four corners
+# lie inside the image. Width = opening (closing direction, p1->p2), height = plate length, both in pixels.
+# Angles 0..165 are the paper's 15..180 (angles >= 180 mirror grasps already tested).
+
+defaults:
+  angles_deg: [0, 15, 30, 45, 60, 75, 90, 105, 120, 135, 150, 165]
+  scan_step_px: 10
+  width_at_least_height: true     # w >= h (the display and Kinect variants use w > h strictly)
+  object_fraction: 0.5            # OBJ_MASK_THRESH
+  mask_dilation_px: 20            # PAD_SZ: 41 x 41 box dilation of the object blob
+  crop_padding_px: 20             # bbCorners: the undilated blob's bounding box +- 20 px
+  top_t: 100                      # candidates the small network hands to the large one (paper: T = 100)
+
+profiles:
+  dataset:
+    description: the original code's default search for the Cornell dataset (10..90 px, 10 px steps)
+    heights_px: [10, 20, 30, 40, 50, 60, 70, 80, 90]
+    widths_px: [10, 20, 30, 40, 50, 60, 70, 80, 90]
+  baxter_thin:
+    description: Baxter thin gripper setting (open 4 cm, closed 0 cm); paper Fig. 9, 10..40 px in 10 px steps
+    heights_px: [10, 20, 30, 40]
+    widths_px: [10, 20, 30, 40]
+  baxter_wide:
+    description: Baxter wide gripper setting (open 8 cm, closed 4 cm); paper Fig. 9, 40..100 px in 20 px steps
+    heights_px: [40, 60, 80, 100]
+    widths_px: [40, 60, 80, 100]
+  pr2:
+    # The paper gives no separate PR2 search space; its gripper opens to 8 cm and closes fully, so it spans both
+    # Baxter settings: the dataset search extended to 100 px openings.
+    description: PR2 gripper (open 8 cm, closes fully); the dataset search with openings up to 100 px
+    heights_px: [10, 20, 30, 40, 50, 60, 70, 80, 90]
+    widths_px: [10, 20, 30, 40, 50, 60, 70, 80, 90, 100]

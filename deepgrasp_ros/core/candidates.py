@@ -1,0 +1,235 @@
+"""The detection search space: gripper profiles, the object search region and candidate boxes (the 50% rule).
+
+Follows the original detector (original_code_facts.md section 6.2, steps 2 and 5 to 8): the object blob's bounding
+box +- 20 px is the crop, the blob dilated by a 41 x 41 box is the mask, and for every angle the crop is resampled once
+on a rotated grid (`features.RotatedCanvas`), on which axis-aligned boxes are scanned with a 10 px step. A box is a
+candidate when at least half of it lies on the dilated mask and all four corners lie inside the image.
+Deliberate difference: the corner test is on the image itself rather than on a rotated "valid image" mask of the
+crop (the canvas samples real pixels beyond the crop, where the original's imrotate filled zeros).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Iterator
+
+import numpy as np
+
+from deepgrasp_ros.errors import InputError
+
+PROFILE_FILE = 'detector.yaml'
+
+
+@dataclass(frozen=True)
+class SearchProfile:
+    """One search space: angles (degrees), plate lengths (heights) and openings (widths) in pixels, scan step."""
+
+    name: str
+    angles_deg: tuple[float, ...]
+    heights_px: tuple[int, ...]
+    widths_px: tuple[int, ...]
+    scan_step_px: int = 10
+    width_at_least_height: bool = True
+    object_fraction: float = 0.5
+    mask_dilation_px: int = 20
+    crop_padding_px: int = 20
+    top_t: int = 100
+    description: str = ''
+
+    def __post_init__(self):
+        if not self.angles_deg or not self.heights_px or not self.widths_px:
+            raise InputError(f'search profile {self.name!r} needs non-empty angles_deg, heights_px and widths_px')
+        if min(self.heights_px) < 1 or min(self.widths_px) < 1 or self.scan_step_px < 1:
+            raise InputError(f'search profile {self.name!r}: sizes and scan step must be positive integers')
+        if not self.sizes():
+            raise InputError(f'search profile {self.name!r} has no (height, width) pair with width >= height')
+
+    def sizes(self) -> list[tuple[int, int]]:
+        """(height, width) pairs searched, ascending as the original loops."""
+        out = []
+        for h in sorted(self.heights_px):
+            for w in sorted(self.widths_px):
+                if w > h or (w == h and self.width_at_least_height):
+                    out.append((int(h), int(w)))
+        return out
+
+    @property
+    def angles_rad(self) -> np.ndarray:
+        return np.radians(np.asarray(self.angles_deg, dtype=np.float64))
+
+    @property
+    def smallest(self) -> tuple[int, int]:
+        """(height, width) of the smallest rectangle searched."""
+        return min(h for h, _ in self.sizes()), min(w for _, w in self.sizes())
+
+
+def available_profiles() -> list[str]:
+    from deepgrasp_ros.resources import load_yaml_config
+    return sorted(load_yaml_config(PROFILE_FILE).get('profiles', {}))
+
+
+def load_profile(name: str = 'dataset', **overrides) -> SearchProfile:
+    """The named profile of config/detector.yaml, its `defaults` filled in; keyword overrides replace fields."""
+    from deepgrasp_ros.resources import load_yaml_config
+
+    config = load_yaml_config(PROFILE_FILE)
+    profiles = config.get('profiles', {})
+    if name not in profiles:
+        raise InputError(f'unknown search profile {name!r}; choose one of {", ".join(sorted(profiles))} '
+                         f'(config/{PROFILE_FILE})')
+    merged = dict(config.get('defaults', {}))
+    merged.update(profiles[name] or {})
+    merged.update(overrides)
+    known = set(SearchProfile.__dataclass_fields__) - {'name'}
+    unknown = set(merged) - known
+    if unknown:
+        raise InputError(f'search profile {name!r} has unknown keys {sorted(unknown)} in config/{PROFILE_FILE}')
+    for key in ('angles_deg', 'heights_px', 'widths_px'):
+        if key in merged:
+            merged[key] = tuple(merged[key])
+    return SearchProfile(name=name, **merged)
+
+
+@dataclass
+class SearchRegion:
+    """Where to search: the object blob, its dilation (the 50% rule's mask) and the crop (x0, y0, x1, y1) inclusive."""
+
+    object_mask: np.ndarray
+    dilated_mask: np.ndarray
+    crop: tuple[int, int, int, int]
+
+    @property
+    def image_shape(self) -> tuple[int, int]:
+        return self.object_mask.shape
+
+
+def largest_component(mask: np.ndarray) -> np.ndarray:
+    """The largest 8-connected blob of a boolean mask (bwconncomp(., 8) of the original)."""
+    from scipy import ndimage
+
+    labels, count = ndimage.label(mask, structure=np.ones((3, 3), bool))
+    if count <= 1:
+        return labels > 0
+    sizes = np.bincount(labels.ravel())[1:]
+    return labels == (int(np.argmax(sizes)) + 1)
+
+
+def search_region(object_mask, profile: SearchProfile) -> SearchRegion:
+    """The search region of one object mask (bool or label image: nonzero = object; the largest blob is used)."""
+    import cv2
+
+    mask = np.asarray(object_mask)
+    if mask.ndim != 2:
+        raise InputError(f'object mask must be a (H, W) image; got shape {mask.shape}')
+    mask = mask != 0
+    if not mask.any():
+        raise InputError('object mask is empty: no object pixels to search (check the segmentation or the mask)')
+    blob = largest_component(mask)
+    k = 2 * int(profile.mask_dilation_px) + 1
+    dilated = cv2.dilate(blob.astype(np.uint8), np.ones((k, k), np.uint8)) > 0
+    rows = np.flatnonzero(blob.any(axis=1))
+    cols = np.flatnonzero(blob.any(axis=0))
+    pad = int(profile.crop_padding_px)
+    h, w = mask.shape
+    crop = (max(0, int(cols[0]) - pad), max(0, int(rows[0]) - pad),
+            min(w - 1, int(cols[-1]) + pad), min(h - 1, int(rows[-1]) + pad))
+    return SearchRegion(object_mask=blob, dilated_mask=dilated, crop=crop)
+
+
+@dataclass
+class CandidateBoxes:
+    """Candidates of one size on one rotated canvas: canvas rows/cols of the upper-left pixels and image corners."""
+
+    height: int
+    width: int
+    rows: np.ndarray
+    cols: np.ndarray
+    corners: np.ndarray  # (N, 4, 2) in the rectangles.py order
+    column_grid: np.ndarray  # the scan grid's column starts for this width (shared column pass of the canvas)
+
+    def __len__(self) -> int:
+        return int(len(self.rows))
+
+    def features(self, canvas):
+        """The boxes' FeatureBatch from their canvas (the fast path)."""
+        return canvas.box_features(self.rows, self.cols, self.height, self.width, column_grid=self.column_grid)
+
+
+def _box_sums(integral: np.ndarray, rows: np.ndarray, cols: np.ndarray, h: int, w: int) -> np.ndarray:
+    return (integral[rows + h, cols + w] - integral[rows, cols + w] - integral[rows + h, cols]
+            + integral[rows, cols])
+
+
+def enumerate_boxes(canvas, profile: SearchProfile, image_shape: tuple[int, int]) -> list[CandidateBoxes]:
+    """Candidate boxes on one `RotatedCanvas` whose `extra['object']` holds the resampled dilated object mask.
+
+    Boxes start at canvas row/column 1, 1 + step, ... (the canvas keeps a one-pixel margin for the normals), and
+    are kept when the box covers the dilated mask at least `object_fraction` and its corners lie in the image.
+    """
+    from deepgrasp_ros.core.rectangles import rectangles_inside_image
+
+    on_object = (canvas.extra['object'] > 0.5).astype(np.float64)
+    integral = np.zeros((on_object.shape[0] + 1, on_object.shape[1] + 1))
+    integral[1:, 1:] = on_object.cumsum(0).cumsum(1)
+    step = int(profile.scan_step_px)
+    image_h, image_w = image_shape
+    out = []
+    # widths outermost, so that a canvas computes each width's column pass once for all heights
+    for h, w in sorted(profile.sizes(), key=lambda size: (size[1], size[0])):
+        row_starts = np.arange(1, canvas.height - 1 - h + 1, step)
+        col_starts = np.arange(1, canvas.width - 1 - w + 1, step)
+        if len(row_starts) == 0 or len(col_starts) == 0:
+            continue
+        rr, cc = np.meshgrid(row_starts, col_starts, indexing='ij')
+        rr, cc = rr.ravel(), cc.ravel()
+        keep = _box_sums(integral, rr, cc, h, w) >= profile.object_fraction * h * w - 1e-9
+        rr, cc = rr[keep], cc[keep]
+        if len(rr) == 0:
+            continue
+        corners = canvas.box_corners(rr, cc, h, w)
+        inside = rectangles_inside_image(corners, image_w, image_h)
+        if inside.any():
+            out.append(CandidateBoxes(h, w, rr[inside], cc[inside], corners[inside], col_starts))
+    return out
+
+
+@dataclass
+class AngleCandidates:
+    """Everything searched at one angle: its canvas and the boxes per size."""
+
+    angle_index: int
+    angle: float
+    canvas: object
+    boxes: list[CandidateBoxes] = field(default_factory=list)
+
+    @property
+    def count(self) -> int:
+        return sum(len(b) for b in self.boxes)
+
+
+def check_image_fits(image_shape: tuple[int, int], profile: SearchProfile) -> None:
+    """InputError when even the smallest rectangle of the profile cannot fit in the image."""
+    h, w = image_shape
+    small_h, small_w = profile.smallest
+    if min(h, w) < small_h + 2 or max(h, w) < small_w + 2:
+        raise InputError(f'image of {w}x{h} px is too small for the search profile {profile.name!r} '
+                         f'(smallest rectangle {small_w}x{small_h} px); use a larger image or a smaller profile')
+
+
+def iterate_candidates(frame, region: SearchRegion, profile: SearchProfile) -> Iterator[AngleCandidates]:
+    """Per angle: the rotated canvas of the crop and its candidate boxes (the fast path's search loop)."""
+    from deepgrasp_ros.core.features import RotatedCanvas
+
+    x0, y0, x1, y1 = region.crop
+    dilated = region.dilated_mask.astype(np.float32)
+    for index, angle in enumerate(profile.angles_rad):
+        canvas = RotatedCanvas(frame, float(angle), (x0, y0, x1, y1), extra_planes={'object': dilated})
+        yield AngleCandidates(index, float(angle), canvas, enumerate_boxes(canvas, profile, region.image_shape))
+
+
+def count_candidates(frame, region: SearchRegion, profile: SearchProfile) -> int:
+    return sum(a.count for a in iterate_candidates(frame, region, profile))
+
+
+def angle_of_index(profile: SearchProfile, index: int) -> float:
+    return math.radians(profile.angles_deg[index])

@@ -1,0 +1,249 @@
+"""Grasp detection: search every candidate rectangle of a profile on one object and rank them with the networks.
+
+Modes (the paper's "Two-stage Detection System" and the rows of its Table III):
+
+* ``cascade`` (two-stage): the small network scores every candidate, its top T (= 100) go to the large network,
+  whose best is returned (top-k on request),
+* ``exhaustive`` / ``single_large`` ("2nd pass only"): the large network scores every candidate,
+* ``single_small`` ("1st pass only"): the small network alone,
+* ``chance``: random scores over the same candidates (the paper's chance baseline), no network needed.
+
+Scores are the networks' positive-class logits (the original ranked by the raw positive logit too). Candidate
+features come from the fast path (one rotated canvas per angle, `features.RotatedCanvas`), chunked per angle so that
+memory stays at one angle's candidates; only the top T rows of network inputs are kept for the second stage.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from deepgrasp_ros.core.candidates import (SearchProfile, check_image_fits, iterate_candidates, load_profile,
+                                           search_region)
+from deepgrasp_ros.errors import InputError
+
+MODES = ('cascade', 'exhaustive', 'single_small', 'single_large', 'chance')
+MODE_ALIASES = {'two_stage': 'cascade', 'two-stage': 'cascade', 'first_pass': 'single_small',
+                'second_pass': 'single_large'}
+
+
+@dataclass
+class DetectionResult:
+    """Best-first rectangles ((4, 2) corners, rectangles.py order) with their scores, and how they were found.
+
+    mask: the object blob searched (bool (H, W)); timing_ms: per stage ('segmentation', 'prepare', 'features',
+    'whitening', 'small', 'large', 'total'); candidates: how many rectangles were scored; heatmap (optional): per
+    candidate angle index, plate centres and first-pass score, for the paper's Fig. 9 style picture.
+    """
+
+    rectangles: list[np.ndarray]
+    scores: np.ndarray
+    timing_ms: dict
+    mask: np.ndarray
+    candidates: int
+    mode: str
+    profile: str
+    segmentation_method: str | None = None
+    heatmap: dict | None = None
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def best(self) -> np.ndarray:
+        return self.rectangles[0]
+
+    def to_dict(self) -> dict:
+        """JSON-friendly summary: `rectangles` (best first; corners, center, angle_deg, width_px, height_px, score)."""
+        from deepgrasp_ros.core.rectangles import describe_rectangles
+
+        return {
+            'rectangles': describe_rectangles(self.rectangles, self.scores),
+            'timing_ms': {k: round(float(v), 3) for k, v in self.timing_ms.items()},
+            'candidates': int(self.candidates),
+            'mode': self.mode,
+            'profile': self.profile,
+            'segmentation_method': self.segmentation_method,
+            'object_area_px': int(self.mask.sum()),
+        }
+
+
+def _canonical_mode(mode: str) -> str:
+    mode = MODE_ALIASES.get(mode, mode)
+    if mode not in MODES:
+        raise InputError(f'unknown detection mode {mode!r}; choose one of {", ".join(MODES)}')
+    return mode
+
+
+class _TopPool:
+    """The best `size` rows seen so far (scores, corners and optionally network inputs), merged chunk by chunk."""
+
+    def __init__(self, size: int):
+        self.size = int(size)
+        self.scores = np.zeros(0, np.float32)
+        self.corners = np.zeros((0, 4, 2))
+        self.inputs: np.ndarray | None = None
+
+    def add(self, scores: np.ndarray, corners: np.ndarray, inputs: np.ndarray | None = None) -> None:
+        if len(scores) > self.size:
+            keep = np.argpartition(-scores, self.size - 1)[:self.size]
+            scores, corners = scores[keep], corners[keep]
+            inputs = inputs[keep] if inputs is not None else None
+        self.scores = np.concatenate([self.scores, scores])
+        self.corners = np.concatenate([self.corners, corners])
+        if inputs is not None:
+            self.inputs = inputs if self.inputs is None else np.concatenate([self.inputs, inputs])
+        if len(self.scores) > self.size:
+            keep = np.argpartition(-self.scores, self.size - 1)[:self.size]
+            self.scores, self.corners = self.scores[keep], self.corners[keep]
+            if self.inputs is not None:
+                self.inputs = self.inputs[keep]
+
+    def ranked(self) -> np.ndarray:
+        """Indices best first (stable: ties keep the search order, like the original's strict '>')."""
+        return np.argsort(-self.scores, kind='stable')
+
+
+def validate_frame(color, depth) -> tuple[np.ndarray, np.ndarray]:
+    """Colour (H, W, 3) uint8 RGB and depth (H, W) float32 metres with at least some valid pixels, same size."""
+    color = np.asarray(color)
+    depth = np.asarray(depth)
+    if color.ndim != 3 or color.shape[2] != 3:
+        raise InputError(f'colour image must be (H, W, 3) RGB; got shape {color.shape}')
+    if depth.ndim != 2:
+        raise InputError(f'depth image must be (H, W) metres; got shape {depth.shape}')
+    if color.shape[:2] != depth.shape:
+        raise InputError(f'colour image is {color.shape[1]}x{color.shape[0]} but depth is {depth.shape[1]}x'
+                         f'{depth.shape[0]} (width x height); they must be registered to the same size')
+    depth = depth.astype(np.float32, copy=False)
+    if not np.any(np.isfinite(depth) & (depth > 0)):
+        raise InputError('depth image has no valid pixel (all NaN or <= 0): check the depth encoding and units')
+    if color.dtype != np.uint8:
+        color = np.clip(color, 0, 255).astype(np.uint8)
+    return color, depth
+
+
+class GraspDetector:
+    """Detect the best grasp rectangle of one object in an RGB-D frame with a `TwoStageModel`.
+
+    model: a `core.networks.TwoStageModel` (None only for mode 'chance'); profile: a search profile name of
+    config/detector.yaml or a `SearchProfile`; mode: see the module docstring; top_t: the cascade's T (default the
+    profile's, 100); seed: for the 'chance' mode.
+    """
+
+    def __init__(self, model, profile: str | SearchProfile = 'dataset', mode: str = 'cascade',
+                 top_t: int | None = None, seed: int = 0, segmentation_params: dict | None = None):
+        self.model = model
+        self.profile = load_profile(profile) if isinstance(profile, str) else profile
+        self.mode = _canonical_mode(mode)
+        self.top_t = int(top_t if top_t is not None else self.profile.top_t)
+        if self.top_t < 1:
+            raise InputError(f'top_t must be at least 1, got {self.top_t}')
+        self.seed = int(seed)
+        self.segmentation_params = dict(segmentation_params or {})
+        if model is None and self.mode != 'chance':
+            raise InputError(f'detection mode {self.mode!r} needs a model; only mode "chance" runs without one')
+
+    # ------------------------------------------------------------------------------------------------------------
+    def object_mask(self, color, depth, mask=None, intrinsics=None, background_color=None, background_depth=None):
+        """(bool mask of the largest object, segmentation method or None when a mask was given)."""
+        if mask is not None:
+            mask = np.asarray(mask)
+            if mask.shape != depth.shape:
+                raise InputError(f'object mask is {mask.shape[1] if mask.ndim > 1 else mask.shape}x'
+                                 f'{mask.shape[0]} but the frame is {depth.shape[1]}x{depth.shape[0]}')
+            if not np.any(mask):
+                raise InputError('object mask is empty: no object pixels to search')
+            return mask != 0, None
+        from deepgrasp_ros.core.segmentation import segment_objects
+
+        result = segment_objects(color, depth, intrinsics=intrinsics, background_color=background_color,
+                                 background_depth=background_depth, **self.segmentation_params)
+        if result.count == 0:
+            hint = 'with the background image' if result.method != 'plane' else 'above the fitted table plane'
+            raise InputError(f'no object found {hint}: put an object in view or check the background capture')
+        return result.labels == 1, result.method
+
+    def detect(self, color, depth, mask=None, intrinsics=None, top_k: int = 1, background_color=None,
+               background_depth=None, mode: str | None = None, heatmap: bool = False) -> DetectionResult:
+        """Best-first grasp rectangles of the (largest) object. See the class and module docstrings."""
+        from deepgrasp_ros.core.features import FeatureBatch, prepare_frame
+
+        start = time.perf_counter()
+        mode = _canonical_mode(mode) if mode is not None else self.mode
+        if mode != 'chance' and self.model is None:
+            raise InputError(f'detection mode {mode!r} needs a model')
+        if top_k < 1:
+            raise InputError(f'top_k must be at least 1, got {top_k}')
+        color, depth = validate_frame(color, depth)
+        check_image_fits(depth.shape, self.profile)
+        timing = {'segmentation': 0.0, 'prepare': 0.0, 'features': 0.0, 'whitening': 0.0, 'small': 0.0,
+                  'large': 0.0}
+        t0 = time.perf_counter()
+        object_mask, method = self.object_mask(color, depth, mask, intrinsics, background_color, background_depth)
+        region = search_region(object_mask, self.profile)
+        timing['segmentation'] = (time.perf_counter() - t0) * 1e3
+        t0 = time.perf_counter()
+        frame = prepare_frame(color, depth)
+        timing['prepare'] = (time.perf_counter() - t0) * 1e3
+
+        first_net = {'cascade': 'small', 'single_small': 'small', 'exhaustive': 'large',
+                     'single_large': 'large', 'chance': None}[mode]
+        pool_size = self.top_t if mode == 'cascade' else top_k
+        pool = _TopPool(pool_size)
+        rng = np.random.default_rng(self.seed)
+        total = 0
+        heat = {'angle_index': [], 'left': [], 'right': [], 'score': []} if heatmap else None
+        for angle in iterate_candidates(frame, region, self.profile):
+            if angle.count == 0:
+                continue
+            corners = np.concatenate([b.corners for b in angle.boxes])
+            total += len(corners)
+            if first_net is None:
+                scores = rng.random(len(corners)).astype(np.float32)
+                inputs = None
+            else:
+                t0 = time.perf_counter()
+                batch = FeatureBatch.concatenate([b.features(angle.canvas) for b in angle.boxes])
+                t1 = time.perf_counter()
+                inputs = self.model.inputs(batch)
+                t2 = time.perf_counter()
+                scores = getattr(self.model, first_net).logits(inputs)
+                t3 = time.perf_counter()
+                timing['features'] += (t1 - t0) * 1e3
+                timing['whitening'] += (t2 - t1) * 1e3
+                timing[first_net] += (t3 - t2) * 1e3
+            pool.add(scores, corners, inputs if mode == 'cascade' else None)
+            if heat is not None:
+                heat['angle_index'].append(np.full(len(corners), angle.angle_index))
+                heat['left'].append(0.5 * (corners[:, 0] + corners[:, 3]))
+                heat['right'].append(0.5 * (corners[:, 1] + corners[:, 2]))
+                heat['score'].append(scores)
+        if total == 0:
+            raise InputError(f'no candidate rectangle of profile {self.profile.name!r} fits on the object (it is '
+                             f'smaller than half the smallest rectangle or lies at the image border)')
+        order = pool.ranked()
+        final_scores = pool.scores[order]
+        final_corners = pool.corners[order]
+        if mode == 'cascade':
+            t0 = time.perf_counter()
+            second = self.model.large.logits(pool.inputs[order])
+            timing['large'] += (time.perf_counter() - t0) * 1e3
+            rerank = np.argsort(-second, kind='stable')
+            final_scores, final_corners = second[rerank], final_corners[rerank]
+        k = min(top_k, len(final_scores))
+        timing['total'] = (time.perf_counter() - start) * 1e3
+        heat_out = None
+        if heat is not None:
+            heat_out = {key: np.concatenate(value) for key, value in heat.items()}
+            heat_out['angles_deg'] = np.asarray(self.profile.angles_deg, dtype=np.float64)
+        return DetectionResult(rectangles=[final_corners[i] for i in range(k)], scores=final_scores[:k],
+                               timing_ms=timing, mask=region.object_mask, candidates=total, mode=mode,
+                               profile=self.profile.name, segmentation_method=method, heatmap=heat_out,
+                               extra={'crop': region.crop, 'first_pass_pool': len(pool.scores)})
+
+
+def load_detector(model_dir='default', profile: str = 'dataset', mode: str = 'cascade', **kwargs) -> GraspDetector:
+    """A detector with the model folder `model_dir` ('default' = the shipped model)."""
+    from deepgrasp_ros.core.networks import load_model
+
+    return GraspDetector(load_model(model_dir), profile=profile, mode=mode, **kwargs)

@@ -1,0 +1,118 @@
+"""Search profiles, the object search region, the 50% rule, and fast-path features equal to the reference path."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from deepgrasp_ros.core.candidates import (available_profiles, check_image_fits, iterate_candidates, load_profile,
+                                           search_region)
+from deepgrasp_ros.core.features import FeatureBatch, RotatedCanvas, extract_features, prepare_frame
+from deepgrasp_ros.core.rectangles import rectangle_params
+from deepgrasp_ros.errors import InputError
+
+H, W = 160, 200
+
+
+def bar_scene(angle_deg=30.0, length=70, thickness=16, seed=0):
+    """A raised, coloured bar on a flat table: colour, depth (m) and the bar's mask."""
+    rng = np.random.default_rng(seed)
+    yy, xx = np.mgrid[0:H, 0:W].astype(np.float64)
+    a = math.radians(angle_deg)
+    along = (xx - W / 2) * math.cos(a) + (yy - H / 2) * math.sin(a)
+    across = -(xx - W / 2) * math.sin(a) + (yy - H / 2) * math.cos(a)
+    mask = (np.abs(along) <= length / 2) & (np.abs(across) <= thickness / 2)
+    depth = np.full((H, W), 0.9, np.float32) + 0.0005 * rng.standard_normal((H, W)).astype(np.float32)
+    depth[mask] -= 0.03
+    color = rng.integers(180, 230, (H, W, 3), dtype=np.uint8)
+    color[mask] = (40, 90, 200)
+    return color, depth, mask
+
+
+def test_profiles_match_the_paper():
+    assert {'dataset', 'baxter_thin', 'baxter_wide', 'pr2'} <= set(available_profiles())
+    dataset = load_profile('dataset')
+    assert dataset.angles_deg == tuple(range(0, 166, 15))
+    assert dataset.scan_step_px == 10
+    assert len(dataset.sizes()) == 45 and all(w >= h for h, w in dataset.sizes())
+    thin, wide = load_profile('baxter_thin'), load_profile('baxter_wide')
+    assert {w for _, w in thin.sizes()} == {10, 20, 30, 40}
+    assert {w for _, w in wide.sizes()} == {40, 60, 80, 100} and {h for h, _ in wide.sizes()} == {40, 60, 80, 100}
+    assert all(w >= h for h, w in wide.sizes())
+    with pytest.raises(InputError, match='unknown search profile'):
+        load_profile('robotiq')
+
+
+def test_candidates_cover_the_object_by_half_and_stay_in_the_image():
+    color, depth, mask = bar_scene()
+    profile = load_profile('dataset')
+    region = search_region(mask, profile)
+    frame = prepare_frame(color, depth)
+    counted = 0
+    for angle in iterate_candidates(frame, region, profile):
+        for boxes in angle.boxes:
+            assert np.all(boxes.corners[..., 0] >= 0) and np.all(boxes.corners[..., 0] <= W - 1)
+            assert np.all(boxes.corners[..., 1] >= 0) and np.all(boxes.corners[..., 1] <= H - 1)
+            for corners in boxes.corners[::17]:
+                cx, cy, ang, w, h = rectangle_params(corners)
+                assert w == pytest.approx(boxes.width) and h == pytest.approx(boxes.height)
+                assert math.degrees(ang) % 180 == pytest.approx(math.degrees(angle.angle) % 180, abs=1e-6)
+                # at least half of the rectangle lies on the dilated mask (pixel-sampled check)
+                u = np.array([math.cos(ang), math.sin(ang)])
+                v = np.array([-math.sin(ang), math.cos(ang)])
+                jj, ii = np.meshgrid(np.arange(boxes.width) + 0.5 - w / 2, np.arange(boxes.height) + 0.5 - h / 2)
+                px = np.rint(cx + jj * u[0] + ii * v[0]).astype(int)
+                py = np.rint(cy + jj * u[1] + ii * v[1]).astype(int)
+                assert region.dilated_mask[py, px].mean() >= 0.45
+            counted += len(boxes)
+    assert counted > 1000
+
+
+def test_empty_mask_and_too_small_image_are_clear_errors():
+    profile = load_profile('dataset')
+    with pytest.raises(InputError, match='empty'):
+        search_region(np.zeros((H, W), bool), profile)
+    with pytest.raises(InputError, match='too small'):
+        check_image_fits((8, 8), profile)
+
+
+def test_fast_path_features_equal_the_reference_path():
+    color, depth, mask = bar_scene(angle_deg=20.0)
+    depth[70:80, 90:96] = np.nan  # a hole, so masks are exercised too
+    profile = load_profile('dataset')
+    region = search_region(mask, profile)
+    frame = prepare_frame(color, depth)
+    rng = np.random.default_rng(1)
+    fast, corners = [], []
+    for angle in iterate_candidates(frame, region, profile):
+        for boxes in angle.boxes:
+            pick = rng.choice(len(boxes), size=min(3, len(boxes)), replace=False)
+            batch = boxes.features(angle.canvas)
+            fast.append(batch.take(pick))
+            corners.append(boxes.corners[pick])
+    fast = FeatureBatch.concatenate(fast)
+    corners = np.concatenate(corners)
+    assert len(corners) > 300
+    reference = extract_features(frame, corners)
+    np.testing.assert_allclose(fast.values, reference.values, atol=1e-5, rtol=0)
+    assert np.array_equal(fast.mask, reference.mask)
+
+
+def test_canvas_box_is_the_rectangle_it_reports():
+    """A box on the canvas of angle theta reports corners whose reference features are the box's own pixels."""
+    color, depth, _ = bar_scene()
+    frame = prepare_frame(color, depth)
+    canvas = RotatedCanvas(frame, math.radians(45.0), (40, 30, 160, 130))
+    rows, cols = np.array([5, 21]), np.array([7, 30])
+    corners = canvas.box_corners(rows, cols, 20, 40)
+    patches = canvas.box_patches(rows, cols, 20, 40)
+    # the box's centre pixel is the image point at the rectangle's centre
+    for k in range(2):
+        centre = corners[k].mean(axis=0)
+        b, a = cols[k] + 19.5, rows[k] + 9.5  # canvas coordinates of the centre
+        expected = canvas.origin + b * canvas.u + a * canvas.v
+        np.testing.assert_allclose(centre, expected, atol=1e-9)
+    np.testing.assert_allclose(canvas.box_features(rows, cols, 20, 40).values,
+                               extract_features(frame, corners).values, atol=1e-5)
+    assert patches.shape == (2, 8, 20, 40)

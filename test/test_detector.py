@@ -1,0 +1,138 @@
+"""The cascade detector with real networks whose weights encode a known grasp rule (raised centre, low plates)."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from deepgrasp_ros.core.candidates import iterate_candidates, load_profile, search_region
+from deepgrasp_ros.core.detector import GraspDetector
+from deepgrasp_ros.core.features import PATCH, FeatureBatch, extract_features, prepare_frame
+from deepgrasp_ros.core.networks import GraspNetwork, TwoStageModel
+from deepgrasp_ros.core.preprocessing import Preprocessor
+from deepgrasp_ros.core.rectangles import angle_difference, rectangle_corners, rectangle_params
+from deepgrasp_ros.errors import InputError
+from test_candidates import bar_scene
+
+BAR_DEG = 30.0
+
+
+def template_network(hidden: int, seed: int, noise: float) -> GraspNetwork:
+    """Scores a patch high when its depth is raised between the plates and low at them (a graspable ridge)."""
+    rng = np.random.default_rng(seed)
+    template = np.zeros((PATCH, PATCH))
+    template[:, 9:15] = 1.0
+    template[:, :4] = -1.0
+    template[:, 20:] = -1.0
+    w1 = noise * rng.standard_normal((7 * PATCH * PATCH, hidden))
+    w1[:PATCH * PATCH, 0] = 0.004 * template.ravel()  # depth channel, row-major; unsaturated for any patch
+    w2 = np.zeros((hidden, hidden))
+    w2[0, 0] = 6.0
+    w3 = np.zeros(hidden)
+    w3[0] = 3.0
+    return GraspNetwork(w1, np.zeros(hidden), w2, np.full(hidden, -3.0), w3, 0.0)
+
+
+@pytest.fixture(scope='module')
+def scene():
+    return bar_scene(angle_deg=BAR_DEG, length=80, thickness=18)
+
+
+@pytest.fixture(scope='module')
+def model(scene):
+    color, depth, _ = scene
+    rng = np.random.default_rng(0)
+    corners = np.stack([rectangle_corners(rng.uniform(40, 160), rng.uniform(40, 120), rng.uniform(0, math.pi),
+                                          rng.uniform(10, 80), rng.uniform(10, 40)) for _ in range(200)])
+    pre = Preprocessor().fit(extract_features(prepare_frame(color, depth), corners))
+    return TwoStageModel(pre, template_network(50, 1, 1e-3), template_network(200, 2, 2e-3), {})
+
+
+def all_candidates(scene, profile):
+    color, depth, mask = scene
+    frame = prepare_frame(color, depth)
+    corners = [b.corners for a in iterate_candidates(frame, search_region(mask, profile), profile) for b in a.boxes]
+    corners = np.concatenate(corners)
+    return corners, extract_features(frame, corners)
+
+
+def test_cascade_finds_a_grasp_across_the_bar(scene, model):
+    color, depth, mask = scene
+    result = GraspDetector(model, 'dataset').detect(color, depth, mask=mask, top_k=5)
+    cx, cy, angle, width, height = rectangle_params(result.best)
+    assert math.degrees(angle_difference(angle, math.radians(BAR_DEG + 90))) <= 15.0
+    assert mask[int(round(cy)), int(round(cx))]
+    assert width > 18  # the opening spans the bar
+    assert len(result.rectangles) == 5 and np.all(np.diff(result.scores) <= 0)
+    assert result.candidates > 1000
+    assert set(result.timing_ms) >= {'segmentation', 'prepare', 'features', 'whitening', 'small', 'large', 'total'}
+    out = result.to_dict()
+    np.testing.assert_allclose(out['rectangles'][0]['corners'], result.best)
+    assert out['rectangles'][0]['score'] == pytest.approx(float(result.scores[0]))
+
+
+def test_cascade_is_the_large_network_over_the_small_networks_top_t(scene, model):
+    color, depth, mask = scene
+    # a reduced search keeps the brute-force reference (reference features of every candidate) quick
+    profile = load_profile('dataset', angles_deg=(0, 45, 90, 135), heights_px=(10, 20), widths_px=(20, 40, 60))
+    corners, batch = all_candidates(scene, profile)
+    assert len(corners) > 300
+    inputs = model.inputs(batch)
+    small = model.small.logits(inputs)
+    top = np.argsort(-small, kind='stable')[:100]
+    large = model.large.logits(inputs[top])
+    expected = corners[top[np.argmax(large)]]
+    result = GraspDetector(model, profile, top_t=100).detect(color, depth, mask=mask)
+    np.testing.assert_allclose(result.best, expected, atol=1e-6)
+    assert result.scores[0] == pytest.approx(large.max(), abs=1e-4)
+    # exhaustive and single-pass modes score every candidate with one network
+    exhaustive = GraspDetector(model, profile, mode='exhaustive').detect(color, depth, mask=mask)
+    all_large = model.large.logits(inputs)
+    np.testing.assert_allclose(exhaustive.best, corners[np.argmax(all_large)], atol=1e-6)
+    first = GraspDetector(model, profile, mode='single_small').detect(color, depth, mask=mask)
+    np.testing.assert_allclose(first.best, corners[np.argmax(small)], atol=1e-6)
+    assert exhaustive.candidates == result.candidates == len(corners)
+
+
+def test_gripper_profile_constrains_the_search(scene, model):
+    color, depth, mask = scene
+    thin = GraspDetector(model, 'baxter_thin').detect(color, depth, mask=mask, top_k=20)
+    for corners in thin.rectangles:
+        _, _, _, width, height = rectangle_params(corners)
+        assert round(width) in (10, 20, 30, 40) and round(height) <= round(width)
+
+
+def test_chance_mode_needs_no_model_and_is_seeded(scene):
+    color, depth, mask = scene
+    a = GraspDetector(None, 'dataset', mode='chance', seed=3).detect(color, depth, mask=mask)
+    b = GraspDetector(None, 'dataset', mode='chance', seed=3).detect(color, depth, mask=mask)
+    np.testing.assert_array_equal(a.best, b.best)
+    with pytest.raises(InputError, match='needs a model'):
+        GraspDetector(None, 'dataset', mode='cascade')
+
+
+def test_segments_the_object_itself_without_a_mask(scene, model):
+    color, depth, mask = scene
+    result = GraspDetector(model, 'dataset').detect(color, depth)
+    assert result.segmentation_method == 'plane'
+    assert (result.mask & mask).sum() > 0.7 * mask.sum()
+    cx, cy, angle, _, _ = rectangle_params(result.best)
+    assert math.degrees(angle_difference(angle, math.radians(BAR_DEG + 90))) <= 15.0
+
+
+def test_bad_input_gives_clear_errors(scene, model):
+    color, depth, mask = scene
+    detector = GraspDetector(model, 'dataset')
+    with pytest.raises(InputError, match='colour image is 200x160 but depth is 100x80'):
+        detector.detect(color, depth[:80, :100], mask=mask)
+    with pytest.raises(InputError, match='no valid pixel'):
+        detector.detect(color, np.full_like(depth, np.nan), mask=mask)
+    with pytest.raises(InputError, match='empty'):
+        detector.detect(color, depth, mask=np.zeros_like(mask))
+    with pytest.raises(InputError, match='too small'):
+        detector.detect(color[:8, :8], depth[:8, :8], mask=mask[:8, :8])
+    with pytest.raises(InputError, match='unknown detection mode'):
+        GraspDetector(model, 'dataset', mode='fastest')
+    with pytest.raises(InputError, match='top_k'):
+        detector.detect(color, depth, mask=mask, top_k=0)
