@@ -20,6 +20,7 @@
       seed: 0                    # seed of the simulated world (scenes are deterministic for a seed)
       objects: train             # train | test (reserved objects 900-999 only) | all
       n_objects: 1               # objects per scene
+      keep_camera: true          # every scene seen from the first scene's camera pose (a fixed, mounted camera)
 
 /**/segmentation:
   ros__parameters:
@@ -39,8 +40,9 @@
     top_k: 5                     # rectangles kept (best first): drawn in the debug image, tried for a grasp pose
     use_mask_topic: true         # use objects/mask from the segmentation node (false: segment inside the detector)
     slop: 0.02                   # seconds within which colour, depth, camera info and mask count as one frame
-    queue_size: 30               # newest messages kept per topic (covers one segmentation period at 30 Hz)
-    max_frame_age: 1.0           # seconds: the service refuses frames older than this (stale camera)
+    queue_size: 30               # newest messages kept per topic (1 s at 30 Hz; frames being segmented are pinned)
+    max_frame_age: 1.0           # seconds: the service refuses to work when the newest camera frame is older
+    max_mask_lag: 10.0           # seconds the newest mask's frame may lag behind that (a slow table-plane fit)
     min_valid_depth: 0.01        # fraction of valid depth pixels below which a frame is refused
     pre_grasp_distance: 0.10     # metres back along the approach for the pre-grasp pose (the paper's 10 cm)
 
@@ -51,4 +53,4 @@
     publish_base_frame: true     # also publish grasp/base/pose and grasp/base/pre_grasp_pose in the base frame
     pre_grasp_distance: 0.10     # metres back along the approach for the pre-grasp pose (the paper's 10 cm)
     slop: 0.02                   # seconds within which the rectangle's stamp matches a depth / camera info stamp
-    queue_size: 60               # newest depth / camera info messages kept (2 s at 30 Hz)
+    queue_size: 60               # newest depth / camera info messages kept (2 s at 30 Hz; frames being segmented are pinned)

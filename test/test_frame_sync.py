@@ -92,3 +92,22 @@ def test_bad_construction_is_refused():
 def test_module_does_not_import_rclpy():
     code = 'import sys, deepgrasp_ros.core.frame_sync; sys.exit(1 if "rclpy" in sys.modules else 0)'
     assert subprocess.run([sys.executable, '-c', code]).returncode == 0
+
+
+def test_a_pinned_frame_outlives_the_ring_so_a_late_result_still_matches():
+    matcher = FrameMatcher(('depth', 'mask'), slop_s=0.001, queue_size=3, pin_size=2)
+    matcher.add('depth', 1.0, 'd1')
+    matcher.pin(1.0)      # a slow segmentation starts on frame 1.0
+    matcher.pin(5.0)      # and later on a frame that has not arrived yet
+    for stamp in (2.0, 3.0, 4.0, 5.0, 6.0):
+        matcher.add('depth', stamp, f'd{stamp:g}')
+    assert matcher.stamps('depth') == [4.0, 5.0, 6.0]  # frame 1.0 left the ring...
+    matcher.add('mask', 1.0, 'm1')                      # ...but its mask, seconds later, still finds it
+    result = matcher.newest()
+    assert result.ok and result.frame['depth'] == 'd1'
+    matcher.add('mask', 5.0, 'm5')
+    assert matcher.newest().frame['depth'] == 'd5'
+    for stamp in (7.0, 8.0, 9.0, 10.0):
+        matcher.add('depth', stamp, stamp)
+    assert matcher.newest().frame['depth'] == 'd5'      # pinned when it arrived
+    assert matcher.at(1.0, required=('depth',)).frame['depth'] == 'd1'

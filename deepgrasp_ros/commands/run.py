@@ -50,8 +50,9 @@ def register(subparsers) -> None:
     parser.add_argument('--processes', action='store_true', help='one process per node instead of one process')
     parser.add_argument('--duration', type=float, default=None, help='stop after this many seconds (default: Ctrl-C)')
     parser.add_argument('--json', metavar='PATH', help='write the started nodes, services and topics as JSON')
-    parser.add_argument('ros_args', nargs=argparse.REMAINDER,
-                        help='--ros-args ... passed to every node (parameters, remappings, params files)')
+    parser.add_argument('--ros-args', dest='ros_args', nargs=argparse.REMAINDER, default=[],
+                        help='everything after it goes to every node as ROS arguments (-p name:=value, '
+                             '-r from:=to, --params-file FILE); give it last')
     parser.set_defaults(func=run)
 
 
@@ -66,12 +67,9 @@ def check_source(source: str) -> None:
 
 
 def ros_arguments(args) -> list[str]:
+    """['--ros-args', ...] for rclpy, or [] when none were given."""
     extra = list(args.ros_args or [])
-    if extra and extra[0] == '--':
-        extra = extra[1:]
-    if extra and extra[0] != '--ros-args':
-        raise InputError(f'unexpected arguments {extra}: node arguments go after --ros-args')
-    return extra
+    return ['--ros-args', *extra] if extra else []
 
 
 def interface_summary(namespace: str, roles: list[str]) -> dict:

@@ -5,6 +5,10 @@ float stamp in seconds, whatever they are (raw messages, in the nodes). The newe
 item of the anchor stream (depth by default) every other required stream must hold an item within `slop_s` of its
 stamp; otherwise the next older anchor item is tried. Each stream keeps its newest `queue_size` items only, so memory
 is bounded however fast frames arrive.
+
+Pinning: a slow consumer upstream (segmentation can take longer than the queue lasts at 30 Hz) announces the stamp
+of the frame it starts to work on; `pin(stamp)` keeps that frame's items outside the ring (at most `pin_size`
+frames), so that its result can still be matched when it arrives seconds later.
 """
 from __future__ import annotations
 
@@ -46,7 +50,7 @@ class FrameMatcher:
     """
 
     def __init__(self, streams: Iterable[str], anchor: str | None = None, slop_s: float = 0.02,
-                 queue_size: int = 30, describe: Mapping[str, str] | None = None):
+                 queue_size: int = 30, describe: Mapping[str, str] | None = None, pin_size: int = 4):
         self.streams = tuple(streams)
         if not self.streams:
             raise ValueError('FrameMatcher needs at least one stream')
@@ -60,6 +64,9 @@ class FrameMatcher:
         self.describe = dict(describe or {})
         self._queues: dict[str, deque] = {name: deque(maxlen=self.queue_size) for name in self.streams}
         self._received: dict[str, int] = {name: 0 for name in self.streams}
+        self.pin_size = max(0, int(pin_size))
+        self._pinned: dict[str, deque] = {name: deque(maxlen=max(1, self.pin_size)) for name in self.streams}
+        self._pending_pins: deque = deque(maxlen=max(1, self.pin_size))
         self._lock = threading.Lock()
 
     def _name(self, stream: str) -> str:
@@ -78,6 +85,34 @@ class FrameMatcher:
             else:
                 queue.append((float(stamp_s), item))
             self._received[stream] += 1
+            if self.pin_size and any(abs(stamp_s - pin) <= self.slop_s for pin in self._pending_pins):
+                self._pin_entry(stream, (float(stamp_s), item))
+
+    def pin(self, stamp_s: float) -> None:
+        """Keep the items of the frame at `stamp_s` (now, or when they arrive) beyond the ring's lifetime."""
+        if not self.pin_size:
+            return
+        with self._lock:
+            complete = True
+            for name in self.streams:
+                entry = self._closest_in(self._queues[name], stamp_s)
+                if entry is None:
+                    complete = False
+                else:
+                    self._pin_entry(name, entry)
+            if not complete:
+                self._pending_pins.append(float(stamp_s))
+
+    def _pin_entry(self, stream: str, entry: tuple) -> None:
+        pinned = self._pinned[stream]
+        if not any(existing is entry or existing[0] == entry[0] for existing in pinned):
+            pinned.append(entry)
+
+    def _entries(self, stream: str) -> list:
+        """Ring and pinned entries of a stream, oldest first (a pinned entry may also still be in the ring)."""
+        entries = {entry[0]: entry for entry in self._pinned[stream]}
+        entries.update((entry[0], entry) for entry in self._queues[stream])
+        return [entries[stamp] for stamp in sorted(entries)]
 
     def received(self, stream: str) -> int:
         """How many items of a stream were ever added (for diagnostics)."""
@@ -90,12 +125,16 @@ class FrameMatcher:
 
     def clear(self) -> None:
         with self._lock:
-            for queue in self._queues.values():
+            for queue in (*self._queues.values(), *self._pinned.values()):
                 queue.clear()
+            self._pending_pins.clear()
 
     def _closest(self, stream: str, stamp: float) -> tuple[float, Any] | None:
+        return self._closest_in(self._entries(stream), stamp)
+
+    def _closest_in(self, entries, stamp: float) -> tuple[float, Any] | None:
         best = None
-        for entry in self._queues[stream]:
+        for entry in entries:
             gap = abs(entry[0] - stamp)
             if gap <= self.slop_s and (best is None or gap < abs(best[0] - stamp)):
                 best = entry
@@ -115,7 +154,7 @@ class FrameMatcher:
                 return MatchResult(None, 'no ' + ' and no '.join(self._name(name) for name in never)
                                    + ' received yet')
             frame = None
-            for anchor_stamp, anchor_item in reversed(self._queues[anchor]):
+            for anchor_stamp, anchor_item in reversed(self._entries(anchor)):
                 items, stamps = {anchor: anchor_item}, {anchor: anchor_stamp}
                 for name in required:
                     if name == anchor:

@@ -431,6 +431,9 @@ COLOR_TOPIC = 'color/image_raw'
 DEPTH_TOPIC = 'depth/image_raw'
 INFO_TOPIC = 'color/camera_info'
 MASK_TOPIC = 'objects/mask'
+# std_msgs/Header with the stamp of the frame the segmentation node starts on: consumers pin that frame, so the
+# mask (which can take longer than a 2 s ring of 30 Hz frames lasts) still finds its colour and depth
+SEGMENTING_TOPIC = 'objects/segmenting'
 
 
 class CameraFrame:
@@ -458,7 +461,7 @@ class CameraInputs:
     """
 
     def __init__(self, node: Node, streams: Sequence[str] = ('color', 'depth', 'info'), slop_s: float = 0.02,
-                 queue_size: int = 10, callback_group=None):
+                 queue_size: int = 10, callback_group=None, pin_segmenting: bool = False):
         from deepgrasp_ros.core.frame_sync import FrameMatcher
 
         topics = {'color': COLOR_TOPIC, 'depth': DEPTH_TOPIC, 'info': INFO_TOPIC, 'mask': MASK_TOPIC}
@@ -483,6 +486,11 @@ class CameraInputs:
                                  reliability=ReliabilityPolicy.RELIABLE)
             self.subscriptions.append(node.create_subscription(
                 types[name], topics[name], self._store(name), qos, callback_group=callback_group))
+        if pin_segmenting:
+            self.subscriptions.append(node.create_subscription(
+                Header, SEGMENTING_TOPIC, lambda header: self.matcher.pin(stamp_to_seconds(header.stamp)),
+                QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE),
+                callback_group=callback_group))
 
     @staticmethod
     def _words(name: str) -> str:

@@ -34,7 +34,8 @@ PARAMETERS = {
     'use_mask_topic': 'use objects/mask from the segmentation node (false: the detector segments the frame)',
     'slop': 'seconds within which colour, depth, camera info and mask stamps count as one frame',
     'queue_size': 'newest messages kept per topic for matching by stamp',
-    'max_frame_age': 'seconds: the service refuses frames older than this (stale camera)',
+    'max_frame_age': 'seconds: the service refuses to work when the newest camera frame is older (stale camera)',
+    'max_mask_lag': 'seconds the frame of the newest object mask may be older than that (segmentation lag)',
     'min_valid_depth': 'fraction of valid depth pixels below which a frame is refused',
     'pre_grasp_distance': 'metres back along the approach direction for the pre-grasp pose',
 }
@@ -62,7 +63,8 @@ class DetectionNode(Node):
         self.detector = detector
         streams = ('color', 'depth', 'info', 'mask') if s['use_mask_topic'] else ('color', 'depth', 'info')
         self.inputs = common.CameraInputs(self, streams, slop_s=s['slop'], queue_size=s['queue_size'],
-                                          callback_group=ReentrantCallbackGroup())
+                                          callback_group=ReentrantCallbackGroup(),
+                                          pin_segmenting=s['use_mask_topic'])
         self.rectangle_pub = self.create_publisher(PolygonStamped, 'grasp/rectangle', common.RESULT_QOS)
         self.debug_pub = self.create_publisher(Image, '~/debug_image', common.DEBUG_QOS)
         self.service = self.create_service(Trigger, '~/detect_grasp', self._on_detect,
@@ -85,6 +87,9 @@ class DetectionNode(Node):
             self.get_logger().warning(f'detect_grasp refused: {error}')
         except Exception as error:  # a bug must not take the node down; say so in one line, log the trace
             response.success = False
+            if getattr(self, 'stopping', False):
+                response.message = 'the detection node is shutting down'
+                return response
             response.message = f'internal error in detection ({type(error).__name__}: {error}); see the node log'
             self.get_logger().error(f'detect_grasp failed: {traceback.format_exc()}')
         return response
@@ -96,7 +101,10 @@ class DetectionNode(Node):
 
         s = self.settings
         started = time.perf_counter()
-        frame = self.inputs.newest(max_age_s=s['max_frame_age'], min_valid_depth=s['min_valid_depth'])
+        # the camera must be live; the frame used may be older by the segmentation's lag (its mask comes later)
+        self.inputs.newest_messages(required=('depth',), max_age_s=s['max_frame_age'])
+        lag = s['max_mask_lag'] if s['use_mask_topic'] else 0.0
+        frame = self.inputs.newest(max_age_s=s['max_frame_age'] + lag, min_valid_depth=s['min_valid_depth'])
         frame_age_ms = 1000.0 * (self.get_clock().now().nanoseconds * 1e-9 - frame.stamp_s)
         decoded = time.perf_counter()
         mask = None
@@ -167,6 +175,11 @@ class DetectionNode(Node):
                 draw_rectangle(image, corners, YELLOW, thickness=1)
         draw_rectangle(image, rectangles[chosen], GREEN, thickness=2, plate_thickness=4)
         self.debug_pub.publish(common.color_to_image(image, frame.header))
+
+
+    def destroy_node(self):
+        self.stopping = True  # a callback still running on another thread must not log a bogus error
+        return super().destroy_node()
 
 
 def main(args=None) -> int:

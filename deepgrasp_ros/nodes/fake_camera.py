@@ -35,6 +35,7 @@ PARAMETERS = {
     'sim.seed': 'seed of the simulated world (scenes are deterministic for a seed)',
     'sim.objects': 'train | test (reserved objects 900-999 only) | all',
     'sim.n_objects': 'objects per simulated scene',
+    'sim.keep_camera': 'keep the first scene\'s camera pose for every later scene (a fixed, mounted camera)',
 }
 
 STREAMS = ('color', 'depth', 'info')
@@ -87,7 +88,12 @@ class SimSource:
         return self.current
 
     def next_scene(self) -> str:
+        camera = (self.world.world_T_camera, self.world.intrinsics)
         self.world.new_scene()
+        if self.settings['sim.keep_camera']:
+            # a real Kinect stays where it is mounted: new objects, same view, so a captured background stays valid
+            # (objects are dropped around the table centre that the first camera looks at)
+            self.world.world_T_camera, self.world.intrinsics = camera
         self.scenes += 1
         self.empty = False
         self.current = self._render()

@@ -36,8 +36,9 @@ class GraspPoseNode(Node):
         s = self.settings
         self.base_T_camera, base_frame = common.robot_base(s['robot'])
         self.base_frame = s['base_frame'] or base_frame
+        # pinning: the rectangle of a frame that waited seconds for its mask still finds that frame's depth
         self.inputs = common.CameraInputs(self, ('depth', 'info'), slop_s=s['slop'], queue_size=s['queue_size'],
-                                          callback_group=ReentrantCallbackGroup())
+                                          callback_group=ReentrantCallbackGroup(), pin_segmenting=True)
         self.pose_publishers = {
             'pose': self.create_publisher(PoseStamped, 'grasp/pose', common.RESULT_QOS),
             'pre_grasp_pose': self.create_publisher(PoseStamped, 'grasp/pre_grasp_pose', common.RESULT_QOS),
@@ -62,6 +63,8 @@ class GraspPoseNode(Node):
             self._log_once(self.get_logger().warning, f'grasp pose not published: {error}')
         except Exception:  # keep running on a bug; the trace goes to the log
             self.refused += 1
+            if getattr(self, 'stopping', False):
+                return
             self.get_logger().error(f'grasp pose failed: {traceback.format_exc()}')
 
     def publish_pose(self, msg: PolygonStamped) -> dict[str, PoseStamped]:
@@ -83,6 +86,11 @@ class GraspPoseNode(Node):
             self.pose_publishers[name].publish(message)
         self.published += 1
         return messages
+
+
+    def destroy_node(self):
+        self.stopping = True  # a callback still running on another thread must not log a bogus error
+        return super().destroy_node()
 
 
 def main(args=None) -> int:

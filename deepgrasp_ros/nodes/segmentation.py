@@ -13,6 +13,7 @@ import traceback
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.node import Node
 from sensor_msgs.msg import Image
+from std_msgs.msg import Header
 from std_srvs.srv import Trigger
 
 from deepgrasp_ros.errors import InputError
@@ -41,6 +42,7 @@ class SegmentationNode(Node):
         self.inputs = common.CameraInputs(self, ('color', 'depth', 'info'), slop_s=s['slop'],
                                           queue_size=s['queue_size'], callback_group=ReentrantCallbackGroup())
         self.mask_pub = self.create_publisher(Image, common.MASK_TOPIC, common.RESULT_QOS)
+        self.segmenting_pub = self.create_publisher(Header, common.SEGMENTING_TOPIC, 10)
         # one segmentation at a time; the capture service has its own group so that it never waits for a plane fit
         # (hundreds of ms on a busy CPU) and captures the frames that were newest when it was called
         self.timer = self.create_timer(1.0 / s['rate'], self._on_timer, callback_group=MutuallyExclusiveCallbackGroup())
@@ -59,6 +61,8 @@ class SegmentationNode(Node):
         except InputError as error:
             self._log_once(self.get_logger().warning, f'no mask: {error}')
         except Exception:  # keep running on a bug; the trace goes to the log once in a while
+            if getattr(self, 'stopping', False):
+                return  # shutting down: the publisher is gone
             self._log_once(self.get_logger().error, f'segmentation failed: {traceback.format_exc()}')
 
     def segment_newest(self) -> bool:
@@ -70,6 +74,7 @@ class SegmentationNode(Node):
             return False  # no new frame since the last mask
         self.last_stamp = matched.stamp
         frame = common.decode_frame(matched, self.settings['min_valid_depth'], self.inputs.topics)
+        self.segmenting_pub.publish(frame.header)  # detection and grasp pose keep this frame until the mask comes
         background_color = background_depth = None
         if self.background is not None:
             background_color, background_depth = self.background.color, self.background.depth
@@ -119,6 +124,11 @@ class SegmentationNode(Node):
     def _recent_depth_stamps(self, newest_stamp: float) -> list[float]:
         stamps = sorted(set(self.inputs.matcher.stamps('depth')), reverse=True)
         return [stamp for stamp in stamps if stamp <= newest_stamp][:self.settings['background_frames']]
+
+
+    def destroy_node(self):
+        self.stopping = True  # a callback still running on another thread must not log a bogus error
+        return super().destroy_node()
 
 
 def main(args=None) -> int:

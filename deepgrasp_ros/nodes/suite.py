@@ -106,6 +106,6 @@ def spin_suite(nodes: list, duration_s: float | None = None, threads: int | None
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        executor.shutdown(timeout_sec=2.0)
+        executor.shutdown(timeout_sec=15.0)  # let a running segmentation / detection finish before destroying
         for node in nodes:
             node.destroy_node()

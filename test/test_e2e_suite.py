@@ -1,0 +1,106 @@
+"""End to end over real DDS between processes on loopback: `deepgrasp run` (bag and sim sources) and a client.
+
+The client calls /deepgrasp/detection/detect_grasp, gets success with one line of JSON, then subscribes to the
+latched /deepgrasp/grasp/pose and /deepgrasp/grasp/pre_grasp_pose and checks they carry the image's stamp and frame.
+Ctrl-C (SIGINT) stops the suite cleanly. The shipped model (deepgrasp_ros/models/default) does the detection.
+"""
+from __future__ import annotations
+
+import json
+import time
+
+import numpy as np
+import pytest
+
+pytest.importorskip('rclpy')
+
+from geometry_msgs.msg import PoseStamped  # noqa: E402
+
+from deepgrasp_ros.nodes import common  # noqa: E402
+from test_nodes_graph import (FIXTURE_BAG, NAMESPACE, GraphProbe, NodeProcess,  # noqa: E402
+                              deepgrasp_command)
+
+DETECT = f'/{NAMESPACE}/detection/detect_grasp'
+
+
+def detect_until_success(probe: GraphProbe, suite: NodeProcess, attempts: int = 20):
+    """Call detect_grasp until it succeeds (the first frames arrive while segmentation starts); each call answers."""
+    reasons = []
+    for _ in range(attempts):
+        response = probe.call(DETECT, timeout=60.0, wait_for_service=120.0)
+        assert response is not None, f'detect_grasp did not answer:\n{suite.log()}'
+        if response.success:
+            return response, reasons
+        reasons.append(response.message)
+        probe.spin(0.5)
+    pytest.fail(f'detect_grasp never succeeded; reasons: {reasons[-3:]}\n{suite.log()}')
+
+
+def check_grasp_result(probe: GraphProbe, response, expected_frame: str) -> dict:
+    assert '\n' not in response.message
+    result = json.loads(response.message)
+    for key in ('score', 'rectangle', 'grasp_pose', 'pre_grasp_pose', 'grasp_pose_base', 'timing_ms'):
+        assert key in result, key
+    assert result['grasp_pose']['frame_id'] == expected_frame
+    assert result['rectangle']['width_px'] > 0 and len(result['rectangle']['corners']) == 4
+    # subscribe only now: the poses are latched (transient local), so a late subscriber still receives them
+    poses = probe.listen(f'/{NAMESPACE}/grasp/pose', PoseStamped)
+    pre_grasps = probe.listen(f'/{NAMESPACE}/grasp/pre_grasp_pose', PoseStamped)
+    stamp = result['stamp']
+    matching = lambda store: [m for _, m in store if abs(common.stamp_to_seconds(m.header.stamp) - stamp) < 1e-6]
+    assert probe.spin_until(lambda: matching(poses) and matching(pre_grasps), 15.0), 'latched poses not received'
+    pose, pre_grasp = matching(poses)[-1], matching(pre_grasps)[-1]
+    assert pose.header.frame_id == expected_frame and pre_grasp.header.frame_id == expected_frame
+    position, rotation = common.pose_to_arrays(pose)
+    pre_position, _ = common.pose_to_arrays(pre_grasp)
+    np.testing.assert_allclose(position, result['grasp_pose']['position'], atol=1e-4)
+    assert 0.2 < position[2] < 2.0, 'the grasp lies in front of the camera, on the table top'
+    np.testing.assert_allclose(position - pre_position, 0.10 * rotation[:, 0], atol=1e-3)
+    return result
+
+
+@pytest.fixture
+def suite_factory(tmp_path):
+    started = []
+
+    def start(*arguments: str) -> NodeProcess:
+        suite = NodeProcess(deepgrasp_command('run', *arguments), tmp_path / f'suite{len(started)}.log')
+        started.append(suite)
+        return suite
+
+    yield start
+    for suite in started:
+        suite.kill()
+
+
+def test_bag_source_one_process_per_node(suite_factory):
+    suite = suite_factory('--robot', 'baxter_wide', '--source', f'bag:{FIXTURE_BAG}', '--processes',
+                          '--no-fake-robot')
+    probe = GraphProbe(name='e2e_bag_client')
+    try:
+        response, _ = detect_until_success(probe, suite)
+        result = check_grasp_result(probe, response, 'camera_color_optical_frame')
+        assert result['grasp_pose_base']['frame_id'] == 'base'
+        assert result['timing_ms']['total'] < 60000
+    finally:
+        probe.close()
+    assert suite.interrupt() == 0, suite.log()
+    assert 'deepgrasp run: stopped' in suite.log()
+
+
+def test_sim_source_in_one_process(suite_factory):
+    suite = suite_factory('--robot', 'pr2', '--source', 'sim', '--no-fake-robot', '--rate', '15')
+    probe = GraphProbe(name='e2e_sim_client')
+    try:
+        response, _ = detect_until_success(probe, suite)
+        result = check_grasp_result(probe, response, 'camera_color_optical_frame')
+        assert result['grasp_pose_base']['frame_id'] == 'base_footprint'
+        next_scene = probe.call(f'/{NAMESPACE}/fake_camera/next_scene', timeout=60.0)
+        assert next_scene is not None and next_scene.success, next_scene
+        time.sleep(0.5)
+        response, _ = detect_until_success(probe, suite)
+        second = json.loads(response.message)
+        assert second['stamp'] > result['stamp']
+    finally:
+        probe.close()
+    assert suite.interrupt() == 0, suite.log()
