@@ -24,7 +24,9 @@ from deepgrasp_ros.sim.objects import OBJECT_SETS, catalogue, graspable_scale, o
 
 GENERATOR_VERSION = 'deepgrasp_ros.sim 1'
 FIRST_IMAGE_NUMBER = 100           # Cornell numbering starts at pcd0100
-MAX_SCENE_ATTEMPTS = 12   # 4 drops as planned, 4 with the object scaled down, 4 with another object
+MAX_SCENE_ATTEMPTS = 10   # 2 drops as planned, 4 with the object scaled down, 4 with another object
+SHRINK_FROM = 2
+SWITCH_OBJECT_AT = 6
 
 
 @dataclass(frozen=True)
@@ -108,7 +110,7 @@ class _Generator:
         main = self.plan[index]
         for attempt in range(MAX_SCENE_ATTEMPTS):
             rng = np.random.default_rng([recipe.seed, 2, index, attempt])
-            if attempt == 2 * MAX_SCENE_ATTEMPTS // 3:
+            if attempt == SWITCH_OBJECT_AT:
                 # this object gives no graspable pose at its size: use another one for this image (recorded)
                 main = int(rng.choice([i for i in self.pool if i != main]))
             others = [int(i) for i in rng.permutation([i for i in self.pool if i != main])
@@ -116,8 +118,8 @@ class _Generator:
             ids = [main] + others
             looks = [object_appearance(recipe, i) for i in ids]
             scales = [s for s, _ in looks]
-            if MAX_SCENE_ATTEMPTS // 3 <= attempt < 2 * MAX_SCENE_ATTEMPTS // 3:
-                scales[0] *= 0.8 ** (attempt - MAX_SCENE_ATTEMPTS // 3 + 1)   # too wide to grasp: a smaller copy
+            if SHRINK_FROM <= attempt < SWITCH_OBJECT_AT:
+                scales[0] *= 0.8 ** (attempt - SHRINK_FROM + 1)   # too wide to grasp: a smaller copy
             world.new_scene(seed=int(rng.integers(2 ** 31)), object_ids=ids, scales=scales,
                             colors=[c for _, c in looks])
             frame = world.render()

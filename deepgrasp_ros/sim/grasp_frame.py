@@ -8,6 +8,7 @@ along p1->p2, opening and plate length in the grasp plane), moved from the camer
 from __future__ import annotations
 
 from dataclasses import dataclass
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -17,6 +18,7 @@ from deepgrasp_ros.sim.camera import transform_points
 # Normal fit radius. Deliberately smaller than core.grasp_pose's 1.5 cm default: the simulated objects are a few
 # cm across, and a wider fit mixes in the object's sides and the table, tilting the approach.
 NORMAL_RADIUS_M = 0.008
+CROP_MARGIN_PX = 44                 # > core.grasp_pose.MAX_NORMAL_RADIUS_PX (40)
 
 
 @dataclass
@@ -43,8 +45,24 @@ class GraspFrame:
 def grasp_frame_from_rectangle(corners, depth: np.ndarray, intrinsics, world_T_camera: np.ndarray
                                ) -> GraspFrame | None:
     """The 3D grasp a rectangle stands for, in world coordinates; None where core.grasp_pose refuses it."""
+    # core.grasp_pose converts the whole depth image on every call; the oracle calls it ~100 times per image, so
+    # it gets a crop around the rectangle (wide enough for its largest normal window) with shifted intrinsics:
+    # the same rays, the same result, a tenth of the time
+    corners = np.asarray(corners, dtype=np.float64)
+    if not np.all(np.isfinite(corners)):
+        return None
+    h, w = depth.shape
+    margin = CROP_MARGIN_PX
+    x0, y0 = max(int(np.floor(corners[:, 0].min())) - margin, 0), max(int(np.floor(corners[:, 1].min())) - margin, 0)
+    x1 = min(int(np.ceil(corners[:, 0].max())) + margin + 1, w)
+    y1 = min(int(np.ceil(corners[:, 1].max())) + margin + 1, h)
+    if x1 - x0 < 2 or y1 - y0 < 2:
+        return None
+    crop_intrinsics = SimpleNamespace(fx=intrinsics.fx, fy=intrinsics.fy, cx=intrinsics.cx - x0,
+                                      cy=intrinsics.cy - y0)
     try:
-        pose = grasp_pose_from_rectangle(corners, depth, intrinsics, normal_radius_m=NORMAL_RADIUS_M)
+        pose = grasp_pose_from_rectangle(corners - [x0, y0], depth[y0:y1, x0:x1], crop_intrinsics,
+                                         normal_radius_m=NORMAL_RADIUS_M)
     except GraspPoseError:
         return None
     rotation = world_T_camera[:3, :3] @ pose.rotation

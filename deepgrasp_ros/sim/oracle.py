@@ -230,20 +230,26 @@ def _inside(context: LabelContext, corners: np.ndarray, margin: float = 2.0) -> 
     return bool(rectangles_inside_image(shifted[None], k.width - 2 * margin, k.height - 2 * margin)[0])
 
 
-def _upward_normal_component(context: LabelContext, step: int = 3) -> np.ndarray:
-    """(H, W) world-z component of the surface normal from the clean depth (0 where unknown)."""
+def _upward_normal_component(context: LabelContext, region: np.ndarray, step: int = 3) -> np.ndarray:
+    """(H, W) world-z component of the surface normal from the clean depth, inside region's box (0 elsewhere)."""
     k = context.intrinsics
-    z = context.depth_clean.astype(np.float64)
-    rows, cols = np.mgrid[0:z.shape[0], 0:z.shape[1]]
-    points = np.stack([(cols - k.cx) / k.fx * z, (rows - k.cy) / k.fy * z, z], axis=-1)
+    up = np.zeros(context.depth_clean.shape)
+    rows, cols = np.nonzero(region)
+    if rows.size == 0:
+        return up
+    r0, r1 = max(rows.min() - step, 0), min(rows.max() + step + 1, up.shape[0])
+    c0, c1 = max(cols.min() - step, 0), min(cols.max() + step + 1, up.shape[1])
+    z = context.depth_clean[r0:r1, c0:c1].astype(np.float64)
+    vv, uu = np.mgrid[r0:r1, c0:c1]
+    points = np.stack([(uu - k.cx) / k.fx * z, (vv - k.cy) / k.fy * z, z], axis=-1)
     du = np.zeros_like(points)
     dv = np.zeros_like(points)
     du[:, step:-step] = points[:, 2 * step:] - points[:, :-2 * step]
     dv[step:-step] = points[2 * step:] - points[:-2 * step]
     normal = np.cross(du, dv)
     normal /= np.linalg.norm(normal, axis=-1, keepdims=True) + 1e-12
-    up = np.abs(normal @ context.world_T_camera[:3, :3].T[:, 2])
-    return np.nan_to_num(up, nan=0.0)
+    up[r0:r1, c0:c1] = np.nan_to_num(np.abs(normal @ context.world_T_camera[:3, :3].T[:, 2]), nan=0.0)
+    return up
 
 
 def _principal_angle(mask: np.ndarray) -> tuple[np.ndarray, float]:
@@ -268,7 +274,7 @@ def _distinct(chosen: list[np.ndarray], corners: np.ndarray, min_shift_px: float
 
 
 def propose_labels(context: LabelContext, rng: np.random.Generator, spec: GripperSpec = LABEL_SPEC,
-                   n_positive: int = 5, n_negative: int = 3, candidates_per_object: int = 40
+                   n_positive: int = 5, n_negative: int = 3, candidates_per_object: int = 48
                    ) -> list[LabelledRectangle]:
     """Cornell-like labels for every object in the frame: up to n_positive positives and n_negative hard negatives.
 
@@ -281,7 +287,7 @@ def propose_labels(context: LabelContext, rng: np.random.Generator, spec: Grippe
     negatives: list[LabelledRectangle] = []
     object_labels = [int(k) for k in np.unique(context.labels) if k > 0 and k in context.body_of_label]
     scan = spec.open_width_m * 2.0 + 0.04
-    up_normals = _upward_normal_component(context)
+    up_normals = _upward_normal_component(context, context.labels > 0)
     for label in object_labels:
         body = context.body_of_label[label]
         mask = context.labels == label
@@ -304,8 +310,8 @@ def propose_labels(context: LabelContext, rng: np.random.Generator, spec: Grippe
             row, col = pool[rng.integers(len(pool))]
             if i == 0:
                 col, row = centroid  # the centroid across the short side is the canonical grasp
-            if i % 2 == 0:
-                angle = long_angle + math.pi / 2 + math.radians(rng.normal(0.0, 15.0))
+            if i % 4 != 3:   # mostly across the short side, where a parallel-jaw grasp usually fits
+                angle = long_angle + math.pi / 2 + math.radians(rng.normal(0.0, 20.0))
             else:
                 angle = rng.uniform(-math.pi / 2, math.pi / 2)
             probe = rectangle_corners(float(col), float(row), angle, 20.0, 10.0)
