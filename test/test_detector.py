@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from deepgrasp_ros.core.candidates import iterate_candidates, load_profile, search_region
-from deepgrasp_ros.core.detector import GraspDetector
+from deepgrasp_ros.core.detector import GraspDetector, network_inputs
 from deepgrasp_ros.core.features import PATCH, FeatureBatch, extract_features, prepare_frame
 from deepgrasp_ros.core.networks import GraspNetwork, TwoStageModel
 from deepgrasp_ros.core.preprocessing import Preprocessor
@@ -93,6 +93,33 @@ def test_cascade_is_the_large_network_over_the_small_networks_top_t(scene, model
     first = GraspDetector(model, profile, mode='single_small').detect(color, depth, mask=mask)
     np.testing.assert_allclose(first.best, corners[np.argmax(small)], atol=1e-6)
     assert exhaustive.candidates == result.candidates == len(corners)
+
+
+def test_one_search_serves_every_mode(scene, model):
+    color, depth, mask = scene
+    profile = load_profile('dataset', angles_deg=(0, 60, 120), heights_px=(10, 20), widths_px=(20, 40))
+    detector = GraspDetector(model, profile, top_t=20)
+    together = detector.detect_modes(color, depth, ('cascade', 'exhaustive', 'single_small', 'chance'), mask=mask,
+                                     top_k=3)
+    for mode, result in together.items():
+        alone = detector.detect(color, depth, mask=mask, top_k=3, mode=mode)
+        np.testing.assert_allclose(result.best, alone.best, atol=1e-9)
+        np.testing.assert_allclose(result.scores, alone.scores, atol=1e-4)
+
+
+def test_fused_network_inputs_equal_the_preprocessor(scene, model):
+    color, depth, _ = scene
+    rng = np.random.default_rng(4)
+    corners = np.stack([rectangle_corners(rng.uniform(40, 160), rng.uniform(40, 120), rng.uniform(0, math.pi),
+                                          rng.uniform(10, 80), rng.uniform(10, 40)) for _ in range(64)])
+    batch = extract_features(prepare_frame(color, depth), corners)
+    np.testing.assert_allclose(network_inputs(model, batch), model.inputs(batch), atol=1e-4, rtol=1e-5)
+    for variant in (Preprocessor(mask_scaling=False), Preprocessor(channels=('depth', 'nx', 'ny', 'nz'))):
+        variant.fit(batch)
+        nets = {k: GraspNetwork(np.zeros((variant.num_inputs, 2)), np.zeros(2), np.zeros((2, 2)), np.zeros(2),
+                                np.zeros(2), 0.0) for k in ('small', 'large')}
+        other = TwoStageModel(variant, nets['small'], nets['large'], {})
+        np.testing.assert_allclose(network_inputs(other, batch), other.inputs(batch), atol=1e-4, rtol=1e-5)
 
 
 def test_gripper_profile_constrains_the_search(scene, model):

@@ -74,6 +74,50 @@ def _canonical_mode(mode: str) -> str:
     return mode
 
 
+def network_inputs(model, batch) -> np.ndarray:
+    """Network inputs (N, F) float32 of a FeatureBatch: `model.inputs(batch)`, computed in one fused torch pass.
+
+    For the project's `Preprocessor` the whole transform (per-patch depth whitening with the std floor, per-feature
+    mean, per-channel std, masking, mask-based scaling per mode with the cap) collapses to
+    ``(v - mean) * mask * c[n, mode]`` with ``c = 1 / (std_mode * max(visible fraction, cap))``, which torch runs
+    multi-threaded without the intermediate arrays; tests check it equals `model.inputs` to float precision. Any
+    other preprocessor goes through `model.inputs`.
+    """
+    from deepgrasp_ros.core.preprocessing import Preprocessor
+
+    pre = getattr(model, 'preprocessor', None)
+    if type(pre) is not Preprocessor or not pre.fitted or not hasattr(model, 'inputs'):
+        return model.inputs(batch)
+    import torch
+
+    from deepgrasp_ros.core.features import CHANNELS, PATCH
+
+    n = len(batch)
+    index = [CHANNELS.index(c) for c in pre.channels]
+    values = torch.from_numpy(np.ascontiguousarray(batch.values)).view(n, len(CHANNELS), PATCH * PATCH)
+    masks = torch.from_numpy(np.ascontiguousarray(batch.mask)).view(n, len(CHANNELS), PATCH * PATCH)
+    if index != list(range(len(CHANNELS))):
+        values, masks = values[:, index], masks[:, index]
+    m = masks.to(torch.float32)
+    v = values * m
+    if 'depth' in pre.channels:
+        k = pre.channels.index('depth')
+        md = m[:, k]
+        count = md.sum(1, dtype=torch.float64)
+        mean = (v[:, k].sum(1, dtype=torch.float64) / count.clamp(min=1.0)).to(torch.float32)
+        centred = (v[:, k] - mean[:, None]) * md
+        var = (centred.double() ** 2).sum(1) / (count - 1.0).clamp(min=1.0)
+        std = var.sqrt().clamp(min=pre.depth_std_floor).to(torch.float32)
+        v = v.clone() if v is values else v
+        v[:, k] = centred / std[:, None]
+    means = torch.from_numpy(pre.feature_means).view(1, len(pre.channels), PATCH * PATCH)
+    scale = 1.0 / torch.from_numpy(pre.channel_stds).view(1, -1)
+    if pre.mask_scaling:
+        scale = scale / m.mean(2).clamp(min=pre.cap_fraction)
+    out = (v - means) * (m * scale.expand(n, -1)[:, :, None])
+    return out.reshape(n, -1).numpy()
+
+
 class _TopPool:
     """The best `size` rows seen so far (scores, corners and optionally network inputs), merged chunk by chunk."""
 
@@ -82,21 +126,29 @@ class _TopPool:
         self.scores = np.zeros(0, np.float32)
         self.corners = np.zeros((0, 4, 2))
         self.inputs: np.ndarray | None = None
+        self.extra: np.ndarray | None = None
 
-    def add(self, scores: np.ndarray, corners: np.ndarray, inputs: np.ndarray | None = None) -> None:
+    def add(self, scores: np.ndarray, corners: np.ndarray, inputs: np.ndarray | None = None,
+            extra: np.ndarray | None = None) -> None:
+        """Merge a chunk; `inputs` (network input rows) and `extra` (per-row numbers) travel with their rows."""
         if len(scores) > self.size:
             keep = np.argpartition(-scores, self.size - 1)[:self.size]
             scores, corners = scores[keep], corners[keep]
             inputs = inputs[keep] if inputs is not None else None
+            extra = extra[keep] if extra is not None else None
         self.scores = np.concatenate([self.scores, scores])
         self.corners = np.concatenate([self.corners, corners])
         if inputs is not None:
             self.inputs = inputs if self.inputs is None else np.concatenate([self.inputs, inputs])
+        if extra is not None:
+            self.extra = extra if self.extra is None else np.concatenate([self.extra, extra])
         if len(self.scores) > self.size:
             keep = np.argpartition(-self.scores, self.size - 1)[:self.size]
             self.scores, self.corners = self.scores[keep], self.corners[keep]
             if self.inputs is not None:
                 self.inputs = self.inputs[keep]
+            if self.extra is not None:
+                self.extra = self.extra[keep]
 
     def ranked(self) -> np.ndarray:
         """Indices best first (stable: ties keep the search order, like the original's strict '>')."""
@@ -166,12 +218,25 @@ class GraspDetector:
     def detect(self, color, depth, mask=None, intrinsics=None, top_k: int = 1, background_color=None,
                background_depth=None, mode: str | None = None, heatmap: bool = False) -> DetectionResult:
         """Best-first grasp rectangles of the (largest) object. See the class and module docstrings."""
-        from deepgrasp_ros.core.features import FeatureBatch, prepare_frame
+        mode = _canonical_mode(mode) if mode is not None else self.mode
+        return self.detect_modes(color, depth, (mode,), mask=mask, intrinsics=intrinsics, top_k=top_k,
+                                 background_color=background_color, background_depth=background_depth,
+                                 heatmap=heatmap)[mode]
+
+    def detect_modes(self, color, depth, modes=MODES, mask=None, intrinsics=None, top_k: int = 1,
+                     background_color=None, background_depth=None, heatmap: bool = False) -> dict:
+        """{mode: DetectionResult} for several modes from ONE search: segmentation, features and each network's
+        scores are computed once and shared (what an evaluation of the paper's Table III rows needs).
+
+        Timings per result are those of the shared search (the cascade's own cost is its 'features', 'whitening',
+        'small' and 'large' entries when run alone with `detect`).
+        """
+        from deepgrasp_ros.core.features import FeatureBatch, PreparedFrame, prepare_frame
 
         start = time.perf_counter()
-        mode = _canonical_mode(mode) if mode is not None else self.mode
-        if mode != 'chance' and self.model is None:
-            raise InputError(f'detection mode {mode!r} needs a model')
+        modes = tuple(dict.fromkeys(_canonical_mode(m) for m in modes))
+        if self.model is None and any(m != 'chance' for m in modes):
+            raise InputError(f'detection modes {[m for m in modes if m != "chance"]} need a model')
         if top_k < 1:
             raise InputError(f'top_k must be at least 1, got {top_k}')
         color, depth = validate_frame(color, depth)
@@ -182,14 +247,17 @@ class GraspDetector:
         object_mask, method = self.object_mask(color, depth, mask, intrinsics, background_color, background_depth)
         region = search_region(object_mask, self.profile)
         timing['segmentation'] = (time.perf_counter() - t0) * 1e3
-        t0 = time.perf_counter()
-        frame = prepare_frame(color, depth)
-        timing['prepare'] = (time.perf_counter() - t0) * 1e3
-
-        first_net = {'cascade': 'small', 'single_small': 'small', 'exhaustive': 'large',
-                     'single_large': 'large', 'chance': None}[mode]
-        pool_size = self.top_t if mode == 'cascade' else top_k
-        pool = _TopPool(pool_size)
+        need_small = any(m in ('cascade', 'single_small') for m in modes)
+        need_large_all = any(m in ('exhaustive', 'single_large') for m in modes)
+        need_features = need_small or need_large_all
+        if need_features:
+            t0 = time.perf_counter()
+            frame = prepare_frame(color, depth)
+            timing['prepare'] = (time.perf_counter() - t0) * 1e3
+        else:  # chance only: the search needs the geometry, not the image content
+            frame = PreparedFrame(planes=np.zeros((5,) + depth.shape, np.float32),
+                                  valid_depth=np.zeros(depth.shape, bool))
+        pools = {m: _TopPool(self.top_t if m == 'cascade' else top_k) for m in modes}
         rng = np.random.default_rng(self.seed)
         total = 0
         heat = {'angle_index': [], 'left': [], 'right': [], 'score': []} if heatmap else None
@@ -198,48 +266,62 @@ class GraspDetector:
                 continue
             corners = np.concatenate([b.corners for b in angle.boxes])
             total += len(corners)
-            if first_net is None:
-                scores = rng.random(len(corners)).astype(np.float32)
-                inputs = None
-            else:
+            scores = {}
+            inputs = None
+            if need_features:
                 t0 = time.perf_counter()
                 batch = FeatureBatch.concatenate([b.features(angle.canvas) for b in angle.boxes])
                 t1 = time.perf_counter()
-                inputs = self.model.inputs(batch)
-                t2 = time.perf_counter()
-                scores = getattr(self.model, first_net).logits(inputs)
-                t3 = time.perf_counter()
+                inputs = network_inputs(self.model, batch)
+                del batch
                 timing['features'] += (t1 - t0) * 1e3
-                timing['whitening'] += (t2 - t1) * 1e3
-                timing[first_net] += (t3 - t2) * 1e3
-            pool.add(scores, corners, inputs if mode == 'cascade' else None)
+                timing['whitening'] += (time.perf_counter() - t1) * 1e3
+                for net, needed in (('small', need_small), ('large', need_large_all)):
+                    if needed:
+                        t0 = time.perf_counter()
+                        scores[net] = getattr(self.model, net).logits(inputs)
+                        timing[net] += (time.perf_counter() - t0) * 1e3
+            if 'chance' in modes:
+                scores['chance'] = rng.random(len(corners)).astype(np.float32)
+            for m, pool in pools.items():
+                net = {'cascade': 'small', 'single_small': 'small', 'exhaustive': 'large', 'single_large': 'large',
+                       'chance': 'chance'}[m]
+                pool.add(scores[net], corners, inputs if m == 'cascade' and not need_large_all else None,
+                         extra=scores.get('large') if m == 'cascade' and need_large_all else None)
             if heat is not None:
+                first = scores.get('small', scores.get('large', scores.get('chance')))
                 heat['angle_index'].append(np.full(len(corners), angle.angle_index))
                 heat['left'].append(0.5 * (corners[:, 0] + corners[:, 3]))
                 heat['right'].append(0.5 * (corners[:, 1] + corners[:, 2]))
-                heat['score'].append(scores)
+                heat['score'].append(first)
         if total == 0:
             raise InputError(f'no candidate rectangle of profile {self.profile.name!r} fits on the object (it is '
                              f'smaller than half the smallest rectangle or lies at the image border)')
-        order = pool.ranked()
-        final_scores = pool.scores[order]
-        final_corners = pool.corners[order]
-        if mode == 'cascade':
-            t0 = time.perf_counter()
-            second = self.model.large.logits(pool.inputs[order])
-            timing['large'] += (time.perf_counter() - t0) * 1e3
-            rerank = np.argsort(-second, kind='stable')
-            final_scores, final_corners = second[rerank], final_corners[rerank]
-        k = min(top_k, len(final_scores))
-        timing['total'] = (time.perf_counter() - start) * 1e3
         heat_out = None
         if heat is not None:
             heat_out = {key: np.concatenate(value) for key, value in heat.items()}
             heat_out['angles_deg'] = np.asarray(self.profile.angles_deg, dtype=np.float64)
-        return DetectionResult(rectangles=[final_corners[i] for i in range(k)], scores=final_scores[:k],
-                               timing_ms=timing, mask=region.object_mask, candidates=total, mode=mode,
-                               profile=self.profile.name, segmentation_method=method, heatmap=heat_out,
-                               extra={'crop': region.crop, 'first_pass_pool': len(pool.scores)})
+        results = {}
+        for m, pool in pools.items():
+            order = pool.ranked()
+            final_scores, final_corners = pool.scores[order], pool.corners[order]
+            if m == 'cascade':
+                if pool.extra is not None:  # the large network already scored every candidate
+                    second = pool.extra[order]
+                else:
+                    t0 = time.perf_counter()
+                    second = self.model.large.logits(pool.inputs[order])
+                    timing['large'] += (time.perf_counter() - t0) * 1e3
+                rerank = np.argsort(-second, kind='stable')
+                final_scores, final_corners = second[rerank], final_corners[rerank]
+            k = min(top_k, len(final_scores))
+            results[m] = DetectionResult(
+                rectangles=[final_corners[i] for i in range(k)], scores=final_scores[:k], timing_ms=timing,
+                mask=region.object_mask, candidates=total, mode=m, profile=self.profile.name,
+                segmentation_method=method, heatmap=heat_out,
+                extra={'crop': region.crop, 'pool': len(pool.scores)})
+        timing['total'] = (time.perf_counter() - start) * 1e3
+        return results
 
 
 def load_detector(model_dir='default', profile: str = 'dataset', mode: str = 'cascade', **kwargs) -> GraspDetector:
