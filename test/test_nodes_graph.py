@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 
 pytest.importorskip('rclpy')
+pytestmark = pytest.mark.ros
 
 import rclpy  # noqa: E402
 from geometry_msgs.msg import PolygonStamped, PoseStamped  # noqa: E402
@@ -56,7 +57,8 @@ class NodeProcess:
         return self.process.poll() is None
 
     def log(self) -> str:
-        self._log.flush()
+        if not self._log.closed:
+            self._log.flush()
         return self.log_path.read_text(encoding='utf-8', errors='replace')[-4000:]
 
     def interrupt(self, timeout: float = 15.0) -> int:

@@ -3,6 +3,7 @@ import numpy as np
 import pytest
 
 pytest.importorskip('rclpy')
+pytestmark = pytest.mark.ros
 
 from geometry_msgs.msg import PolygonStamped, PoseStamped  # noqa: E402
 from sensor_msgs.msg import Image  # noqa: E402
@@ -86,10 +87,11 @@ def test_segmentation_masks_the_box_and_refuses_bad_frames(graph):
     response = probe.call(CAPTURE)
     assert response.success, response.message
     assert 'background subtraction' in response.message
-    count = len(masks)
-    info = stream(probe, 2.0)
-    assert probe.spin_until(lambda: len(masks) > count, 10.0), node.log()
-    labels = common.image_to_mask(masks[-1][1])
+    box_again = probe.now()
+    stream(probe, 2.0)
+    later = lambda: [m for _, m in masks if common.stamp_to_seconds(m.header.stamp) >= box_again]
+    assert probe.spin_until(later, 10.0), node.log()
+    labels = common.image_to_mask(later()[-1])
     assert labels[240, 320] == 1 and labels[20, 20] == 0
     assert node.alive()
 

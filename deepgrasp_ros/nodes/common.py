@@ -49,6 +49,11 @@ COLOR_ENCODINGS = ('rgb8', 'bgr8')
 DEPTH_ENCODINGS = ('16UC1', '32FC1')
 
 
+def shutting_down(node: Node) -> bool:
+    """True once Ctrl-C or destroy_node began: a callback still running must neither publish nor log errors."""
+    return bool(getattr(node, 'stopping', False)) or not node.context.ok()
+
+
 class MessageError(InputError):
     """A message that cannot be used (unsupported encoding, truncated data, missing intrinsics...)."""
 
@@ -479,8 +484,10 @@ class CameraInputs:
         self.subscriptions = []
         for name in self.streams:
             # the mask is a result of the segmentation node (reliable, a queue of them to match by stamp);
-            # images and camera info are sensor data
-            qos = SENSOR_QOS
+            # images and camera info are sensor data (best effort; a reader history of 10 so that a node busy for
+            # a moment does not lose the frames it will be asked about)
+            qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.BEST_EFFORT,
+                             durability=DurabilityPolicy.VOLATILE)
             if name == 'mask':
                 qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=queue_size,
                                  reliability=ReliabilityPolicy.RELIABLE)

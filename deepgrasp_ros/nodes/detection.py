@@ -87,7 +87,7 @@ class DetectionNode(Node):
             self.get_logger().warning(f'detect_grasp refused: {error}')
         except Exception as error:  # a bug must not take the node down; say so in one line, log the trace
             response.success = False
-            if getattr(self, 'stopping', False):
+            if common.shutting_down(self):
                 response.message = 'the detection node is shutting down'
                 return response
             response.message = f'internal error in detection ({type(error).__name__}: {error}); see the node log'

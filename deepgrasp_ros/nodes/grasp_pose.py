@@ -60,10 +60,12 @@ class GraspPoseNode(Node):
             self.publish_pose(msg)
         except InputError as error:
             self.refused += 1
+            if common.shutting_down(self):
+                return
             self._log_once(self.get_logger().warning, f'grasp pose not published: {error}')
         except Exception:  # keep running on a bug; the trace goes to the log
             self.refused += 1
-            if getattr(self, 'stopping', False):
+            if common.shutting_down(self):
                 return
             self.get_logger().error(f'grasp pose failed: {traceback.format_exc()}')
 

@@ -61,7 +61,7 @@ class SegmentationNode(Node):
         except InputError as error:
             self._log_once(self.get_logger().warning, f'no mask: {error}')
         except Exception:  # keep running on a bug; the trace goes to the log once in a while
-            if getattr(self, 'stopping', False):
+            if common.shutting_down(self):
                 return  # shutting down: the publisher is gone
             self._log_once(self.get_logger().error, f'segmentation failed: {traceback.format_exc()}')
 
