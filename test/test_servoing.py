@@ -125,3 +125,19 @@ def test_bad_inputs():
         segment_object(np.zeros((10, 10)))
     with pytest.raises(InputError, match='distance'):
         servo(lambda: np.zeros((10, 10, 3), np.uint8), lambda d: True, INTRINSICS, float('nan'))
+
+
+def test_servo_in_the_simulator_from_a_2cm_offset():
+    """The pybullet hand camera, the fake robot with a 2 cm arm error, oracle grasps of two scenes."""
+    from deepgrasp_ros.sim.robot_sim import measure_servoing
+    report = measure_servoing('baxter_wide', scenes=2, offset_m=0.02, seed=0)
+    assert report['scenes'] == 2 and report['converged'] == 2
+    assert report['median_error_mm'] < 5.0
+
+
+@pytest.mark.slow
+def test_servo_in_the_simulator_20_scenes():
+    from deepgrasp_ros.sim.robot_sim import measure_servoing
+    report = measure_servoing('baxter_wide', scenes=20, offset_m=0.02, seed=1)
+    assert report['converged'] >= 18
+    assert report['under_5mm'] >= 0.8 * report['scenes']

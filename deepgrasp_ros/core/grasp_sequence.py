@@ -20,7 +20,7 @@ from typing import Protocol
 import numpy as np
 
 from deepgrasp_ros.core.gripper_frames import equivalent_tool_rotations
-from deepgrasp_ros.core.servoing import ServoResult, ServoSettings, hand_camera_pose, predicted_centroid, servo
+from deepgrasp_ros.core.servoing import ServoResult, ServoSettings, SilhouetteReference, hand_camera_pose, servo
 from deepgrasp_ros.core.trajectory import PlanningError, Trajectory, plan_cartesian_line, plan_joint_motion
 from deepgrasp_ros.errors import InputError
 
@@ -99,6 +99,23 @@ class SequenceResult:
 
 def _finite(value: float):
     return None if value is None or not math.isfinite(value) else round(float(value), 6)
+
+
+def extrude_to_table(points, table_height: float, levels: int = 6) -> np.ndarray:
+    """The Kinect's object points (base frame) completed as a 2.5-D solid: each point copied down to the table.
+
+    The Kinect sees the object from one side; the hand camera, close and often tilted, also sees the sides the
+    Kinect missed. An object resting on the table has material under every visible point, so these vertical walls
+    are where those sides are, and the predicted silhouette (and its centroid) then matches what the hand camera
+    sees much better than the visible points alone.
+    """
+    points = np.asarray(points, dtype=float).reshape(-1, 3)
+    points = points[np.all(np.isfinite(points), axis=1)]
+    fractions = np.linspace(0.0, 1.0, levels)
+    heights = points[:, 2:3] - fractions[None, :] * np.maximum(points[:, 2:3] - table_height, 0.0)
+    stacked = np.repeat(points[:, None, :], levels, axis=1)
+    stacked[:, :, 2] = heights
+    return stacked.reshape(-1, 3)
 
 
 class GraspSequence:
@@ -252,10 +269,10 @@ class GraspSequence:
         cam_p, cam_r = hand_camera_pose(plan.pre_grasp, plan.tool_rotation, robot.name, camera.back_offset_m,
                                         camera.side_offset_m, camera.look_at_m)
         approach = np.asarray(plan.target.rotation, dtype=float)[:, 0]
-        target_px = None
+        reference = None
         if plan.target.object_points is not None and len(plan.target.object_points):
-            points_camera = (np.asarray(plan.target.object_points, dtype=float) - cam_p) @ cam_r
-            target_px = predicted_centroid(points_camera, intrinsics)
+            points = extrude_to_table(plan.target.object_points, self.table_height)
+            reference = SilhouetteReference((points - cam_p) @ cam_r, intrinsics)
         state = {'correction': np.zeros(3)}
 
         def move(delta_camera: np.ndarray) -> bool:
@@ -273,5 +290,5 @@ class GraspSequence:
 
         distance = float(np.linalg.norm(plan.pre_grasp + self.settings.pre_grasp_distance_m * approach - cam_p))
         result = servo(arm.hand_image, move, intrinsics, distance,
-                       target_px, plan.target.object_rgb, settings=self.servo_settings)
+                       None, plan.target.object_rgb, settings=self.servo_settings, reference=reference)
         return result, state['correction']

@@ -7,8 +7,9 @@ centre the object. Here:
 * colour segmentation: each pixel goes to the object or the table by its nearest reference colour (the object's
   mean colour in the Kinect image and the table's), or, without an object colour, by its distance from the table
   colour;
-* the reference: where the object should appear if the arm were exactly at the planned pre-grasp, i.e. the centroid
-  of the Kinect's object points projected into the hand camera at that pose. Deliberate difference from the paper's
+* the reference: where the object should appear if the arm were exactly at the planned pre-grasp, i.e. the
+  Kinect's object points (completed down to the table, see grasp_sequence.extrude_to_table) projected into the hand
+  camera at that pose as a silhouette; the error is the shift that best aligns the observed mask with it. Deliberate difference from the paper's
   "centre the object": the grasp point need not be the object's centre (a handle, a rim), and centring the object
   would move the gripper off the detected grasp. Without a prediction the image centre is used (the paper's rule);
 * the correction: pixel error times depth over focal length, a proportional step (gain < 1) along the hand
@@ -124,26 +125,74 @@ def observe(image_rgb: np.ndarray, object_rgb=None, table_rgb=TABLE_RGB,
     return Observation(True, count, np.array([cols.mean(), rows.mean()]), touches, mask)
 
 
-def predicted_centroid(points_camera: np.ndarray, intrinsics, dilate_px: int = 3) -> np.ndarray | None:
-    """Where the object's centroid should appear: its points (hand camera frame) projected, rasterised into a
-    silhouette (so the centroid is area-weighted like the observed mask's, not point-density weighted)."""
+def _rasterise(points_camera: np.ndarray, intrinsics, margin_px: int, close_px: int) -> np.ndarray | None:
+    """Projected points as a filled silhouette on a canvas `margin_px` larger than the image on every side."""
     import cv2
     from deepgrasp_ros.core.rgbd import project
     points = np.asarray(points_camera, dtype=float).reshape(-1, 3)
     points = points[np.all(np.isfinite(points), axis=1) & (points[:, 2] > 1e-3)]
     if len(points) == 0:
         return None
-    uv = np.rint(project(points, intrinsics)).astype(int)
-    inside = (uv[:, 0] >= 0) & (uv[:, 0] < intrinsics.width) & (uv[:, 1] >= 0) & (uv[:, 1] < intrinsics.height)
+    uv = np.rint(project(points, intrinsics)).astype(int) + margin_px
+    height, width = intrinsics.height + 2 * margin_px, intrinsics.width + 2 * margin_px
+    inside = (uv[:, 0] >= 0) & (uv[:, 0] < width) & (uv[:, 1] >= 0) & (uv[:, 1] < height)
     if not inside.any():
         return None
-    silhouette = np.zeros((intrinsics.height, intrinsics.width), dtype=np.uint8)
-    silhouette[uv[inside, 1], uv[inside, 0]] = 1
-    if dilate_px > 0:
-        kernel = np.ones((2 * dilate_px + 1, 2 * dilate_px + 1), np.uint8)
-        silhouette = cv2.erode(cv2.dilate(silhouette, kernel), kernel)  # close the gaps between projected points
+    canvas = np.zeros((height, width), dtype=np.uint8)
+    canvas[uv[inside, 1], uv[inside, 0]] = 1
+    if close_px > 0:  # close the gaps between projected points
+        kernel = np.ones((2 * close_px + 1, 2 * close_px + 1), np.uint8)
+        canvas = cv2.erode(cv2.dilate(canvas, kernel), kernel)
+    return canvas.astype(bool)
+
+
+def predicted_centroid(points_camera: np.ndarray, intrinsics, dilate_px: int = 3) -> np.ndarray | None:
+    """Where the object's centroid should appear: its points (hand camera frame) projected, rasterised into a
+    silhouette (so the centroid is area-weighted like the observed mask's, not point-density weighted)."""
+    silhouette = _rasterise(points_camera, intrinsics, 0, dilate_px)
+    if silhouette is None or not silhouette.any():
+        return None
     rows, cols = np.nonzero(silhouette)
     return np.array([cols.mean(), rows.mean()])
+
+
+class SilhouetteReference:
+    """The object's predicted hand-camera silhouette at the planned pose, on a canvas wider than the image.
+
+    `offset(mask)` finds the image shift that best aligns the prediction with the observed mask (fewest disagreeing
+    pixels, sub-pixel by a parabola through the minimum). Unlike comparing centroids it stays right when the object
+    runs out of the view (a long object is clipped differently at every camera position) and when the two views see
+    different sides of the object.
+    """
+
+    def __init__(self, points_camera: np.ndarray, intrinsics, search_px: int = 60, close_px: int = 3):
+        self.intrinsics = intrinsics
+        self.margin = int(search_px)
+        self.canvas = _rasterise(points_camera, intrinsics, self.margin, close_px)
+
+    @property
+    def usable(self) -> bool:
+        return self.canvas is not None and bool(self.canvas.any())
+
+    def offset(self, observed_mask: np.ndarray) -> np.ndarray:
+        """(du, dv): how far (pixels) the object appears from where the prediction puts it."""
+        import cv2
+        template = observed_mask.astype(np.float32)
+        scores = cv2.matchTemplate(self.canvas.astype(np.float32), template, cv2.TM_SQDIFF)
+        y, x = np.unravel_index(int(np.argmin(scores)), scores.shape)
+
+        def refine(values, index):
+            if 0 < index < len(values) - 1:
+                left, centre, right = values[index - 1], values[index], values[index + 1]
+                curvature = left - 2 * centre + right
+                if curvature > 0:
+                    return index + 0.5 * (left - right) / curvature
+            return float(index)
+
+        x_refined = refine(scores[y, :], x)
+        y_refined = refine(scores[:, x], y)
+        # the observation matches the prediction shifted by (x - margin, y - margin) the other way
+        return np.array([self.margin - x_refined, self.margin - y_refined])
 
 
 def lateral_correction(observed_px, target_px, distance_m: float, intrinsics) -> np.ndarray:
@@ -155,14 +204,18 @@ def lateral_correction(observed_px, target_px, distance_m: float, intrinsics) ->
 
 def servo(capture: Callable[[], np.ndarray], move: Callable[[np.ndarray], bool], intrinsics, distance_m: float,
           target_px=None, object_rgb=None, table_rgb=TABLE_RGB,
-          settings: ServoSettings = ServoSettings()) -> ServoResult:
+          settings: ServoSettings = ServoSettings(), reference: SilhouetteReference | None = None) -> ServoResult:
     """The servo loop. `capture()` returns the current hand image (RGB); `move(delta)` moves the tool by `delta`
     (hand-camera frame, metres, perpendicular to the approach) and returns False if it could not.
 
-    distance_m: depth of the object surface in the hand camera (back offset + pre-grasp distance).
+    The error is the observed object's shift from the `reference` silhouette when one is given, else the observed
+    centroid minus `target_px` (default: the image centre, the paper's rule).
+    distance_m: depth of the object in the hand camera (along its optical axis).
     """
     if not (math.isfinite(distance_m) and distance_m > 0):
         raise InputError(f'servo distance must be a positive number of metres, got {distance_m}')
+    if reference is not None and not reference.usable:
+        reference = None
     target = np.array([intrinsics.cx, intrinsics.cy]) if target_px is None else np.asarray(target_px, dtype=float)
     corrections = []
     error_px = float('nan')
@@ -171,13 +224,14 @@ def servo(capture: Callable[[], np.ndarray], move: Callable[[np.ndarray], bool],
         if not seen.visible:
             return ServoResult(False, f'object_lost: only {seen.pixels} object pixels in the hand camera '
                                f'(the object left the view)', iteration, error_px, float('nan'), corrections)
-        error_px = float(np.linalg.norm(seen.centroid_px - target))
+        shift = reference.offset(seen.mask) if reference is not None else seen.centroid_px - target
+        error_px = float(np.linalg.norm(shift))
         error_m = error_px * distance_m / intrinsics.fx
         if error_px <= settings.tolerance_px:
             return ServoResult(True, 'centred', iteration, error_px, error_m, corrections)
         if iteration == settings.max_iterations:
             break
-        delta = settings.gain * lateral_correction(seen.centroid_px, target, distance_m, intrinsics)
+        delta = settings.gain * lateral_correction(shift, (0.0, 0.0), distance_m, intrinsics)
         size = float(np.linalg.norm(delta))
         if size > settings.max_step_m:
             delta *= settings.max_step_m / size

@@ -169,3 +169,84 @@ class RobotSim:
 
     def remove(self) -> None:
         self.gripper.remove()
+
+
+# ---------------------------------------------------------------------- measurement (issue 8 acceptance)
+def measure_servoing(profile_name: str = 'baxter_wide', scenes: int = 10, offset_m: float = 0.02, seed: int = 0,
+                     objects: str = 'train') -> dict:
+    """Hand-camera servoing in the sim: the arm misses the pre-grasp by exactly `offset_m` sideways (random
+    direction); after the loop, how far is the real tool from the planned pre-grasp (lateral, mm)?
+
+    The grasp is the sim oracle's first positive of each scene (this measures the servo, not the detector).
+    """
+    from deepgrasp_ros.core.grasp_pose import grasp_pose_from_rectangle
+    from deepgrasp_ros.core.grasp_sequence import GraspSequence, GraspTarget
+    from deepgrasp_ros.core.kinematics import home_configuration, load_robot
+    from deepgrasp_ros.core.rgbd import backproject
+    from deepgrasp_ros.core.robot_profiles import load_robot_profile
+    from deepgrasp_ros.core.transforms import transform_points
+    from deepgrasp_ros.sim.world import SimWorld
+
+    profile = load_robot_profile(profile_name)
+    robot = load_robot(profile.robot)
+    world = SimWorld(seed=seed, objects=objects)
+    world_T_base = base_pose_for_world(robot)
+    base_T_world = np.linalg.inv(world_T_base)
+    sequence = GraspSequence(robot, profile)
+    home = home_configuration(robot)
+    rng = np.random.default_rng([seed, 5])
+    errors, reasons = [], []
+    try:
+        for _ in range(scenes * 5):
+            if len(reasons) == scenes:
+                break
+            world.new_scene()
+            frame = world.render()
+            positives = [label for label in world.labels_for_frame(frame, spec=profile.gripper_setting)
+                         if label.positive]
+            if not positives:
+                continue
+            try:
+                pose = grasp_pose_from_rectangle(positives[0].corners, frame.depth, frame.intrinsics)
+            except InputError:
+                continue
+            base_T_camera = base_T_world @ frame.world_T_camera
+            grasp = pose.transformed(base_T_camera)
+            mask = (frame.labels == positives[0].object_label) & np.isfinite(frame.depth)
+            rows, cols = np.nonzero(mask)
+            points = transform_points(base_T_camera,
+                                      backproject(cols, rows, frame.depth[rows, cols], frame.intrinsics))
+            target = GraspTarget(grasp.position, grasp.rotation, object_points=points,
+                                 object_rgb=frame.color[mask].mean(axis=0))
+            try:
+                plan = sequence.plan(target, home)
+            except InputError:
+                continue
+            approach = grasp.rotation[:, 0]
+            direction = np.cross(approach, rng.normal(size=3))     # a random direction across the approach
+            error = offset_m * direction / np.linalg.norm(direction)
+            sim = RobotSim(world, robot, profile, world_T_base, home, position_error_m=world_T_base[:3, :3] @ error)
+            try:
+                for trajectory in plan.transfer:
+                    sim.execute(trajectory)
+                result, _ = sequence._servo(plan, sim)
+                offset = sim.tool_position_base() - plan.pre_grasp
+                lateral = offset - offset.dot(approach) * approach
+            finally:
+                sim.remove()
+            reasons.append(result.reason.split(':')[0])
+            if result.converged:
+                errors.append(1e3 * float(np.linalg.norm(lateral)))
+    finally:
+        world.close()
+    errors_array = np.array(errors) if errors else np.array([np.nan])
+    return {'profile': profile_name, 'scenes': len(reasons), 'offset_mm': 1e3 * offset_m,
+            'converged': len(errors), 'stop_reasons': {r: reasons.count(r) for r in sorted(set(reasons))},
+            'median_error_mm': float(np.median(errors_array)), 'max_error_mm': float(np.max(errors_array)),
+            'under_5mm': int(np.sum(errors_array < 5.0))}
+
+
+if __name__ == '__main__':  # python -m deepgrasp_ros.sim.robot_sim [scenes]
+    import json
+    import sys
+    print(json.dumps(measure_servoing(scenes=int(sys.argv[1]) if len(sys.argv) > 1 else 10)))
