@@ -111,3 +111,14 @@ def test_a_pinned_frame_outlives_the_ring_so_a_late_result_still_matches():
         matcher.add('depth', stamp, stamp)
     assert matcher.newest().frame['depth'] == 'd5'      # pinned when it arrived
     assert matcher.at(1.0, required=('depth',)).frame['depth'] == 'd1'
+
+
+def test_pin_groups_evict_independently():
+    matcher = FrameMatcher(('depth',), slop_s=0.001, queue_size=1, pin_size=1)
+    matcher.add('depth', 1.0, 'd1')
+    matcher.pin(1.0, group='detecting')
+    for stamp in (2.0, 3.0, 4.0):
+        matcher.add('depth', stamp, stamp)
+        matcher.pin(stamp, group='segmenting')  # would have evicted 1.0 from a shared pin store of size 1
+    assert matcher.at(1.0).frame['depth'] == 'd1'
+    assert not matcher.at(3.0).ok

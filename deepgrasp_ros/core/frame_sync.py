@@ -65,8 +65,9 @@ class FrameMatcher:
         self._queues: dict[str, deque] = {name: deque(maxlen=self.queue_size) for name in self.streams}
         self._received: dict[str, int] = {name: 0 for name in self.streams}
         self.pin_size = max(0, int(pin_size))
-        self._pinned: dict[str, deque] = {name: deque(maxlen=max(1, self.pin_size)) for name in self.streams}
-        self._pending_pins: deque = deque(maxlen=max(1, self.pin_size))
+        # pin group -> stream -> pinned entries; groups evict independently (e.g. 'segmenting', 'detecting')
+        self._pinned: dict[str, dict[str, deque]] = {}
+        self._pending_pins: dict[str, deque] = {}
         self._lock = threading.Lock()
 
     def _name(self, stream: str) -> str:
@@ -85,11 +86,15 @@ class FrameMatcher:
             else:
                 queue.append((float(stamp_s), item))
             self._received[stream] += 1
-            if self.pin_size and any(abs(stamp_s - pin) <= self.slop_s for pin in self._pending_pins):
-                self._pin_entry(stream, (float(stamp_s), item))
+            for group, pending in self._pending_pins.items():
+                if any(abs(stamp_s - pin) <= self.slop_s for pin in pending):
+                    self._pin_entry(group, stream, (float(stamp_s), item))
 
-    def pin(self, stamp_s: float) -> None:
-        """Keep the items of the frame at `stamp_s` (now, or when they arrive) beyond the ring's lifetime."""
+    def pin(self, stamp_s: float, group: str = 'default') -> None:
+        """Keep the items of the frame at `stamp_s` (now, or when they arrive) beyond the ring's lifetime.
+
+        Each group keeps its newest `pin_size` pinned frames.
+        """
         if not self.pin_size:
             return
         with self._lock:
@@ -99,18 +104,19 @@ class FrameMatcher:
                 if entry is None:
                     complete = False
                 else:
-                    self._pin_entry(name, entry)
+                    self._pin_entry(group, name, entry)
             if not complete:
-                self._pending_pins.append(float(stamp_s))
+                self._pending_pins.setdefault(group, deque(maxlen=self.pin_size)).append(float(stamp_s))
 
-    def _pin_entry(self, stream: str, entry: tuple) -> None:
-        pinned = self._pinned[stream]
-        if not any(existing is entry or existing[0] == entry[0] for existing in pinned):
+    def _pin_entry(self, group: str, stream: str, entry: tuple) -> None:
+        streams = self._pinned.setdefault(group, {name: deque(maxlen=self.pin_size) for name in self.streams})
+        pinned = streams[stream]
+        if not any(existing[0] == entry[0] for existing in pinned):
             pinned.append(entry)
 
     def _entries(self, stream: str) -> list:
         """Ring and pinned entries of a stream, oldest first (a pinned entry may also still be in the ring)."""
-        entries = {entry[0]: entry for entry in self._pinned[stream]}
+        entries = {entry[0]: entry for streams in self._pinned.values() for entry in streams[stream]}
         entries.update((entry[0], entry) for entry in self._queues[stream])
         return [entries[stamp] for stamp in sorted(entries)]
 
@@ -125,8 +131,9 @@ class FrameMatcher:
 
     def clear(self) -> None:
         with self._lock:
-            for queue in (*self._queues.values(), *self._pinned.values()):
+            for queue in self._queues.values():
                 queue.clear()
+            self._pinned.clear()
             self._pending_pins.clear()
 
     def _closest(self, stream: str, stamp: float) -> tuple[float, Any] | None:

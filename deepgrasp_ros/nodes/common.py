@@ -439,6 +439,9 @@ MASK_TOPIC = 'objects/mask'
 # std_msgs/Header with the stamp of the frame the segmentation node starts on: consumers pin that frame, so the
 # mask (which can take longer than a 2 s ring of 30 Hz frames lasts) still finds its colour and depth
 SEGMENTING_TOPIC = 'objects/segmenting'
+# std_msgs/Header with the stamp of the frame the detection node starts on: the grasp-pose node pins it, so the
+# rectangle (seconds later with the cascade on a busy CPU) finds that frame's depth
+DETECTING_TOPIC = 'grasp/detecting'
 
 
 class CameraFrame:
@@ -466,7 +469,7 @@ class CameraInputs:
     """
 
     def __init__(self, node: Node, streams: Sequence[str] = ('color', 'depth', 'info'), slop_s: float = 0.02,
-                 queue_size: int = 10, callback_group=None, pin_segmenting: bool = False):
+                 queue_size: int = 10, callback_group=None, pin_topics: Sequence[str] = ()):
         from deepgrasp_ros.core.frame_sync import FrameMatcher
 
         topics = {'color': COLOR_TOPIC, 'depth': DEPTH_TOPIC, 'info': INFO_TOPIC, 'mask': MASK_TOPIC}
@@ -478,7 +481,7 @@ class CameraInputs:
         self.streams = tuple(streams)
         self.topics = {name: node.resolve_topic_name(topics[name]) for name in self.streams}
         self.matcher = FrameMatcher(self.streams, anchor='depth' if 'depth' in self.streams else self.streams[0],
-                                    slop_s=slop_s, queue_size=queue_size,
+                                    slop_s=slop_s, queue_size=queue_size, pin_size=16 if pin_topics else 0,
                                     describe={name: f'{self._words(name)} on {self.topics[name]}'
                                               for name in self.streams})
         self.subscriptions = []
@@ -493,11 +496,16 @@ class CameraInputs:
                                  reliability=ReliabilityPolicy.RELIABLE)
             self.subscriptions.append(node.create_subscription(
                 types[name], topics[name], self._store(name), qos, callback_group=callback_group))
-        if pin_segmenting:
+        for topic in pin_topics:  # one pin group per announcing topic
             self.subscriptions.append(node.create_subscription(
-                Header, SEGMENTING_TOPIC, lambda header: self.matcher.pin(stamp_to_seconds(header.stamp)),
+                Header, topic, self._pinner(topic),
                 QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE),
                 callback_group=callback_group))
+
+    def _pinner(self, group: str):
+        def callback(header: Header) -> None:
+            self.matcher.pin(stamp_to_seconds(header.stamp), group=group)
+        return callback
 
     @staticmethod
     def _words(name: str) -> str:

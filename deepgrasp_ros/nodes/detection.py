@@ -20,6 +20,7 @@ from geometry_msgs.msg import PolygonStamped
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.node import Node
 from sensor_msgs.msg import Image
+from std_msgs.msg import Header
 from std_srvs.srv import Trigger
 
 from deepgrasp_ros.errors import InputError
@@ -64,9 +65,10 @@ class DetectionNode(Node):
         streams = ('color', 'depth', 'info', 'mask') if s['use_mask_topic'] else ('color', 'depth', 'info')
         self.inputs = common.CameraInputs(self, streams, slop_s=s['slop'], queue_size=s['queue_size'],
                                           callback_group=ReentrantCallbackGroup(),
-                                          pin_segmenting=s['use_mask_topic'])
+                                          pin_topics=(common.SEGMENTING_TOPIC,) if s['use_mask_topic'] else ())
         self.rectangle_pub = self.create_publisher(PolygonStamped, 'grasp/rectangle', common.RESULT_QOS)
         self.debug_pub = self.create_publisher(Image, '~/debug_image', common.DEBUG_QOS)
+        self.detecting_pub = self.create_publisher(Header, common.DETECTING_TOPIC, 10)
         self.service = self.create_service(Trigger, '~/detect_grasp', self._on_detect,
                                            callback_group=MutuallyExclusiveCallbackGroup())
         self.calls = 0
@@ -105,6 +107,7 @@ class DetectionNode(Node):
         self.inputs.newest_messages(required=('depth',), max_age_s=s['max_frame_age'])
         lag = s['max_mask_lag'] if s['use_mask_topic'] else 0.0
         frame = self.inputs.newest(max_age_s=s['max_frame_age'] + lag, min_valid_depth=s['min_valid_depth'])
+        self.detecting_pub.publish(frame.header)  # the grasp-pose node keeps this frame's depth for the rectangle
         frame_age_ms = 1000.0 * (self.get_clock().now().nanoseconds * 1e-9 - frame.stamp_s)
         decoded = time.perf_counter()
         mask = None

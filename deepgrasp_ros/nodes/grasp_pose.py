@@ -36,9 +36,11 @@ class GraspPoseNode(Node):
         s = self.settings
         self.base_T_camera, base_frame = common.robot_base(s['robot'])
         self.base_frame = s['base_frame'] or base_frame
-        # pinning: the rectangle of a frame that waited seconds for its mask still finds that frame's depth
+        # pinning: the rectangle of a frame that waited seconds for its mask and for the cascade still finds that
+        # frame's depth (frames announced by the segmentation and detection nodes are kept beyond the ring)
         self.inputs = common.CameraInputs(self, ('depth', 'info'), slop_s=s['slop'], queue_size=s['queue_size'],
-                                          callback_group=ReentrantCallbackGroup(), pin_segmenting=True)
+                                          callback_group=ReentrantCallbackGroup(),
+                                          pin_topics=(common.SEGMENTING_TOPIC, common.DETECTING_TOPIC))
         self.pose_publishers = {
             'pose': self.create_publisher(PoseStamped, 'grasp/pose', common.RESULT_QOS),
             'pre_grasp_pose': self.create_publisher(PoseStamped, 'grasp/pre_grasp_pose', common.RESULT_QOS),
