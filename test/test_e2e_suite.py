@@ -7,6 +7,7 @@ Ctrl-C (SIGINT) stops the suite cleanly. The shipped model (deepgrasp_ros/models
 from __future__ import annotations
 
 import json
+import os
 import time
 
 import numpy as np
@@ -22,12 +23,15 @@ from test_nodes_graph import (FIXTURE_BAG, NAMESPACE, GraphProbe, NodeProcess,  
                               deepgrasp_command)
 
 DETECT = f'/{NAMESPACE}/detection/detect_grasp'
+# extra node arguments for a run against another model, e.g. DEEPGRASP_E2E_ROS_ARGS="-p model:=/path/to/model"
+EXTRA_ROS_ARGS = os.environ.get('DEEPGRASP_E2E_ROS_ARGS', '').split()
 
 
-def detect_until_success(probe: GraphProbe, suite: NodeProcess, attempts: int = 20):
+def detect_until_success(probe: GraphProbe, suite: NodeProcess, within_s: float = 240.0):
     """Call detect_grasp until it succeeds (the first frames arrive while segmentation starts); each call answers."""
     reasons = []
-    for _ in range(attempts):
+    deadline = time.monotonic() + within_s
+    while time.monotonic() < deadline:
         response = probe.call(DETECT, timeout=60.0, wait_for_service=120.0)
         assert response is not None, f'detect_grasp did not answer:\n{suite.log()}'
         if response.success:
@@ -65,6 +69,8 @@ def suite_factory(tmp_path):
     started = []
 
     def start(*arguments: str) -> NodeProcess:
+        if EXTRA_ROS_ARGS:
+            arguments = (*arguments, '--ros-args', *EXTRA_ROS_ARGS)
         suite = NodeProcess(deepgrasp_command('run', *arguments), tmp_path / f'suite{len(started)}.log')
         started.append(suite)
         return suite

@@ -66,19 +66,23 @@ class SimSource:
         # an injected world is shared with the fake robot (in one process), so that grasps act on what is seen
         self.world = world if world is not None else SimWorld(
             seed=settings['sim.seed'], objects=settings['sim.objects'], n_objects=settings['sim.n_objects'])
-        if self.world.world_T_camera is None:
-            self.world.new_scene()
+        # pybullet is not thread-safe: every use of a world shared with the fake robot goes through its lock
+        from deepgrasp_ros.nodes.fake_robot import world_lock
+        self.lock = world_lock(self.world)
+        with self.lock:
+            if self.world.world_T_camera is None:
+                self.world.new_scene()
         self.scenes = 0
         self.empty = bool(settings['start_empty'])
         self.current = self._render()
 
     def _render(self) -> FrameMessages:
         s = self.settings
+        with self.lock:
+            frame = self.world.render_background() if self.empty else self.world.render()
         if self.empty:
-            frame = self.world.render_background()
             description = 'empty table'
         else:
-            frame = self.world.render()
             names = ', '.join(str(obj.get('name', '?')) for obj in (frame.objects or []))
             description = f'scene {self.scenes}: {names}'
         return encode_frame(frame.color, frame.depth, frame.intrinsics, s['frame_id'], s['color_encoding'],
@@ -88,12 +92,13 @@ class SimSource:
         return self.current
 
     def next_scene(self) -> str:
-        camera = (self.world.world_T_camera, self.world.intrinsics)
-        self.world.new_scene()
-        if self.settings['sim.keep_camera']:
-            # a real Kinect stays where it is mounted: new objects, same view, so a captured background stays valid
-            # (objects are dropped around the table centre that the first camera looks at)
-            self.world.world_T_camera, self.world.intrinsics = camera
+        with self.lock:
+            camera = (self.world.world_T_camera, self.world.intrinsics)
+            self.world.new_scene()
+            if self.settings['sim.keep_camera']:
+                # a real Kinect stays where it is mounted: new objects, same view, so a captured background stays
+                # valid (objects are dropped around the table centre that the first camera looks at)
+                self.world.world_T_camera, self.world.intrinsics = camera
         self.scenes += 1
         self.empty = False
         self.current = self._render()

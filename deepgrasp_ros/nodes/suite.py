@@ -84,6 +84,10 @@ def build_suite(robot: str = 'baxter_wide', source: str = 'sim', namespace: str 
             kwargs = {'namespace': namespace, 'parameter_overrides': common.parameter_overrides(parameters)}
             if context is not None:
                 kwargs['context'] = context
+            shared_world = next((getattr(node, 'world', None) for node in nodes
+                                 if getattr(node, 'world', None) is not None), None)
+            if role == 'fake_robot' and shared_world is not None:
+                kwargs['world'] = shared_world  # the robot grasps in the world the camera shows
             nodes.append(cls(node_name=ROLE_CLASSES[role][2], **kwargs))
     except BaseException:
         for node in nodes:
