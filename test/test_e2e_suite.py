@@ -95,6 +95,7 @@ def test_bag_source_one_process_per_node(suite_factory):
     assert 'deepgrasp run: stopped' in suite.log()
 
 
+@pytest.mark.slow  # the sim renders in the suite process: about a minute on two busy cores
 def test_sim_source_in_one_process(suite_factory):
     suite = suite_factory('--robot', 'pr2', '--source', 'sim', '--no-fake-robot', '--rate', '15')
     probe = GraphProbe(name='e2e_sim_client')
