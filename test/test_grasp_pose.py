@@ -243,3 +243,70 @@ def test_bad_rectangle_and_depth_inputs_are_clear():
         grasp_pose_from_rectangle(np.zeros((4, 2)), np.zeros(5), CAMERA)
     with pytest.raises(GraspPoseError, match='aspect ratio'):
         grasp_pose_from_rectangle(np.zeros((4, 2)) + 10, depth[:, :400], CAMERA)
+
+
+# --------------------------------------------------------------------------------------------------------------
+# Simulated scenes (pybullet rendering with the structured-light noise model) with objects at known poses.
+
+
+@pytest.fixture(scope='module')
+def sim_world():
+    world_module = pytest.importorskip('deepgrasp_ros.sim.world')
+    world = world_module.SimWorld(seed=5, objects='train', n_objects=1)
+    world.new_scene(seed=7)
+    for placed in world.objects:   # clear the table: the test places its own primitives at known poses
+        world.client.resetBasePositionAndOrientation(placed.body_id, [0.0, 0.0, -50.0], [0, 0, 0, 1])
+    yield world
+    world.close()
+
+
+def place(world, shape: str, position, rotation, size) -> int:
+    """A static box or cylinder at a known world pose (the camera already looks at this part of the table)."""
+    client = world.client
+    if shape == 'box':
+        collision = client.createCollisionShape(client.GEOM_BOX, halfExtents=size)
+        visual = client.createVisualShape(client.GEOM_BOX, halfExtents=size, rgbaColor=[0.8, 0.3, 0.2, 1])
+    else:
+        radius, length = size
+        collision = client.createCollisionShape(client.GEOM_CYLINDER, radius=radius, height=length)
+        visual = client.createVisualShape(client.GEOM_CYLINDER, radius=radius, length=length,
+                                          rgbaColor=[0.2, 0.4, 0.8, 1])
+    from deepgrasp_ros.core.transforms import quaternion_from_matrix
+    return client.createMultiBody(0.0, collision, visual, basePosition=list(map(float, position)),
+                                  baseOrientation=list(map(float, quaternion_from_matrix(rotation))))
+
+
+@pytest.mark.parametrize('shape, tilt_deg, yaw_deg', [('box', 0.0, 20.0), ('box', 25.0, 70.0),
+                                                       ('cylinder', 0.0, 40.0)])
+def test_simulated_objects_at_known_poses(sim_world, shape, tilt_deg, yaw_deg):
+    from deepgrasp_ros.core.transforms import invert_transform, transform_points
+    target = sim_world.world_T_camera[:3, 3] + 0.9 * sim_world.world_T_camera[:3, 2]   # on the optical axis
+    target[2] = 0.0
+    rotation = rotation_about_axis([0, 0, 1], math.radians(yaw_deg)) @ rotation_about_axis([1, 0, 0],
+                                                                                          math.radians(tilt_deg))
+    if shape == 'box':
+        half = np.array([0.025, 0.06, 0.03])
+        centre = target + np.array([0.0, 0.0, 0.06])
+        top = centre + rotation @ np.array([0.0, 0.0, half[2]])
+        normal, closing = rotation[:, 2], rotation[:, 0]          # grasp across the 5 cm side
+        body = place(sim_world, 'box', centre, rotation, half)
+        width = 0.07
+    else:
+        radius = 0.03
+        lying = rotation @ rotation_about_axis([1, 0, 0], math.pi / 2)   # cylinder axis horizontal
+        centre = target + np.array([0.0, 0.0, radius])
+        top = centre + np.array([0.0, 0.0, radius])
+        normal, closing = np.array([0.0, 0.0, 1.0]), rotation[:, 0]      # across the cylinder, over its top
+        body = place(sim_world, 'cylinder', centre, lying, (radius, 0.14))
+        width = 0.08
+    try:
+        frame = sim_world.render(noise=True)
+    finally:
+        sim_world.client.removeBody(body)
+    camera_T_world = invert_transform(frame.world_T_camera)
+    point = transform_points(camera_T_world, top)
+    approach = -(camera_T_world[:3, :3] @ normal)
+    closing_camera = camera_T_world[:3, :3] @ closing
+    corners = rectangle_for_grasp(point, approach, closing_camera, width, 0.02, frame.intrinsics)
+    pose = grasp_pose_from_rectangle(corners, frame.depth, frame.intrinsics)
+    check_pose(pose, point, approach, closing_camera, width)
