@@ -27,6 +27,9 @@ def test_frame_is_kinect_like(scene):
     _, frame = scene
     assert frame.color.shape == (480, 640, 3) and frame.color.dtype == np.uint8
     assert frame.depth.shape == (480, 640) and frame.depth.dtype == np.float32
+    mm = frame.depth_16uc1
+    assert mm.dtype == np.uint16 and np.array_equal(mm == 0, ~np.isfinite(frame.depth))
+    assert np.nanmax(np.abs(mm[mm > 0] / 1000.0 - frame.depth[mm > 0])) <= 0.0005
     assert 500 <= frame.intrinsics.fx <= 550 and frame.intrinsics.fx == frame.intrinsics.fy
     camera_height = frame.world_T_camera[2, 3] - frame.table_height
     view = frame.world_T_camera[:3, 2]

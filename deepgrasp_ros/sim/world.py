@@ -19,7 +19,7 @@ import numpy as np
 from deepgrasp_ros.errors import InputError
 from deepgrasp_ros.sim import camera as camera_model
 from deepgrasp_ros.sim.camera import CameraIntrinsics, CameraPoseRange, make_intrinsics
-from deepgrasp_ros.sim.depth_noise import StructuredLightNoise
+from deepgrasp_ros.sim.depth_noise import StructuredLightNoise, to_16uc1
 from deepgrasp_ros.sim.grasp_frame import grasp_frame_from_rectangle
 from deepgrasp_ros.sim.gripper import GraspOutcome, ParallelJawGripper, execute_grasp, gripper_spec
 from deepgrasp_ros.sim.objects import object_ids as object_set_ids
@@ -43,6 +43,11 @@ class SimFrame:
     table_height: float = TABLE_HEIGHT_M
     scene_seed: int = 0
     body_of_label: dict = field(default_factory=dict, repr=False)
+
+    @property
+    def depth_16uc1(self) -> np.ndarray:
+        """The noisy depth as the raw driver form: uint16 millimetres, 0 = invalid (REP 118 16UC1)."""
+        return to_16uc1(self.depth)
 
     def meta(self) -> dict:
         """The pcdNNNNmeta.json content (contracts.md section A)."""
