@@ -46,8 +46,12 @@ class NodeProcess:
         self.command = command
         self.log_path = log_path
         self._log = open(log_path, 'w', encoding='utf-8')
+        env = dict(env or loopback_environment())
+        # line-buffered logs, so that a node killed at the end of a test still leaves its last lines in the file
+        env.setdefault('RCUTILS_LOGGING_BUFFERED_STREAM', '1')
+        env.setdefault('PYTHONUNBUFFERED', '1')
         self.process = subprocess.Popen(command, stdout=self._log, stderr=subprocess.STDOUT,
-                                        env=env or loopback_environment(), cwd=REPO_ROOT, start_new_session=True)
+                                        env=env, cwd=REPO_ROOT, start_new_session=True)
 
     @property
     def pid(self) -> int:

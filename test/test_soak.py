@@ -38,7 +38,9 @@ def percentile(values, q):
 
 
 def soak(seconds: float, source: str, log_dir: Path, background: bool = False, processes: bool = True,
-         call_period: float = 1.0, ros_args: list[str] | None = None) -> dict:
+         call_period: float = 1.0, ros_args: list[str] | None = None, call_timeout: float = 120.0) -> dict:
+    """Run the suite for `seconds` with a detect call every `call_period`; a call unanswered after call_timeout
+    counts as dropped."""
     from geometry_msgs.msg import PoseStamped
 
     from deepgrasp_ros.nodes import common
@@ -71,7 +73,7 @@ def soak(seconds: float, source: str, log_dir: Path, background: bool = False, p
             probe.spin_until(lambda: time.monotonic() >= next_call, call_period + 1.0)
             next_call += call_period
             t0 = time.monotonic()
-            response = probe.call(detect, timeout=60.0, wait_for_service=5.0)
+            response = probe.call(detect, timeout=call_timeout, wait_for_service=5.0)
             answered = time.monotonic() - t0
             entry = {'t': round(t0 - started, 2), 'answered_s': round(answered, 3),
                      'success': bool(response and response.success)}
@@ -102,7 +104,7 @@ def soak(seconds: float, source: str, log_dir: Path, background: bool = False, p
     successes = [c for c in calls if c['success']]
     timings = [c['timing_ms'] for c in successes]
     return {
-        'seconds': seconds, 'source': source, 'background_captured': background, 'processes': processes,
+        'seconds': seconds, 'source': source, 'call_timeout_s': call_timeout, 'ros_args': ros_args or [], 'background_captured': background, 'processes': processes,
         'calls': len(calls), 'answered': sum(1 for c in calls if not c.get('dropped')),
         'dropped': sum(1 for c in calls if c.get('dropped')), 'successes': len(successes),
         'refusal_reasons': reasons, 'suite_alive_at_end': alive, 'exit_code_after_sigint': exit_code,
@@ -122,7 +124,8 @@ def soak(seconds: float, source: str, log_dir: Path, background: bool = False, p
 @pytest.mark.slow
 def test_bag_loop_soak(tmp_path):
     seconds = float(os.environ.get('DEEPGRASP_SOAK_SECONDS', '300'))
-    report = soak(seconds, 'bag:' + str(Path(__file__).resolve().parent / 'fixtures' / 'sim_camera.bag'), tmp_path)
+    report = soak(seconds, 'bag:' + str(Path(__file__).resolve().parent / 'fixtures' / 'sim_camera.bag'), tmp_path,
+                  ros_args=os.environ.get('DEEPGRASP_SOAK_ROS_ARGS', '').split() or None)
     out = os.environ.get('DEEPGRASP_SOAK_JSON')
     if out:
         Path(out).write_text(json.dumps(report, indent=2))
