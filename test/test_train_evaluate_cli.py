@@ -63,11 +63,26 @@ def test_train_then_evaluate_writes_model_manifest_and_json(tmp_path, capsys):
     assert cv2.imread(str(out / 'features.png')).shape[1] > 7 * 24
     report = tmp_path / 'eval.json'
     assert cli.main(['evaluate', '--data', str(data), '--model', str(out), '--json', str(report),
-                     '--no-progress']) == 0
+                     '--no-progress', '--no-detection']) == 0
     result = json.loads(report.read_text())
     assert result['images'] == 16 and result['rectangles'] == 16 * 5
     assert 0 <= result['recognition_accuracy'] <= 1
     assert set(result['detection']) >= {'rectangle_metric', 'point_metric'}
+
+
+@pytest.mark.slow
+def test_evaluate_model_runs_detection_with_table_iii(tmp_path):
+    data = write_boxes(tmp_path / 'data', images=3, objects=3)
+    out = tmp_path / 'model'
+    assert cli.main(['train', '--data', str(data), '--out', str(out), '--val-rectangles', '0'] + TINY) == 0
+    report = tmp_path / 'eval.json'
+    assert cli.main(['evaluate', '--data', str(data), '--model', str(out), '--json', str(report),
+                     '--no-progress']) == 0
+    result = json.loads(report.read_text())
+    detection = result['detection']
+    assert 0 <= detection['rectangle_metric'] <= 1 and 0 <= detection['point_metric'] <= 1
+    assert {'two_stage', 'first_pass', 'second_pass', 'chance', 'control'} <= set(detection['modes'])
+    assert 'SAE, struct. reg. two-stage' in result['markdown']
 
 
 def test_cross_validation_reports_every_variant_and_tables(tmp_path):

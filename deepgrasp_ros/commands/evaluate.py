@@ -44,14 +44,17 @@ def register(subparsers) -> None:
     parser.add_argument('--profile', default='dataset', help='detection search profile (config/detector.yaml)')
     parser.add_argument('--no-detection', action='store_true', help='model mode: recognition only')
     parser.add_argument('--cache', metavar='NPZ', help='feature cache file (read if present, else written)')
+    parser.add_argument('--threads', type=int, metavar='N',
+                        help='torch CPU threads (default: torch\'s choice; 1 is faster on a loaded shared machine)')
     parser.add_argument('--no-progress', action='store_true', help='no progress bars')
     parser.add_argument('--json', metavar='PATH', help='write the results as JSON')
     parser.add_argument('--markdown', metavar='PATH', help='also write the Markdown tables to this file')
     parser.set_defaults(func=run)
 
 
-def _detection(model_dir, data, numbers, profile: str, progress: bool) -> dict | None:
-    """Detection metrics through the detection helper's evaluate_detection, when that module exists."""
+def _detection(model_dir, data, numbers, profile: str, progress: bool) -> dict:
+    """Detection metrics of the cascade, its two single passes, chance and the control baseline (paper Table III
+    rows), through the detection helper's core/detection_metrics and core/detector."""
     import importlib
     try:
         metrics = importlib.import_module('deepgrasp_ros.core.detection_metrics')
@@ -59,23 +62,18 @@ def _detection(model_dir, data, numbers, profile: str, progress: bool) -> dict |
     except ModuleNotFoundError as error:
         return {'rectangle_metric': None, 'point_metric': None,
                 'note': f'detection not evaluated: {error.name} is not available in this build'}
-    from deepgrasp_ros.core.cornell import iterate_dataset
-    detector = detector_module.load_detector(model_dir, profile=profile)
-    samples = iterate_dataset(data, numbers)
-    result = metrics.evaluate_detection(detector, samples)
-    return _as_dict(result)
-
-
-def _as_dict(result) -> dict:
-    if isinstance(result, dict):
-        return result
-    if hasattr(result, 'as_dict'):
-        return result.as_dict()
-    if hasattr(result, '__dataclass_fields__'):
-        from dataclasses import asdict
-        return asdict(result)
-    return {'rectangle_metric': getattr(result, 'rectangle_metric', None),
-            'point_metric': getattr(result, 'point_metric', None)}
+    from deepgrasp_ros.core.cornell import CornellDataset, iterate_dataset
+    dataset = CornellDataset(data)
+    detector = detector_module.load_detector(model_dir, profile=profile, mode='cascade')
+    modes = metrics.evaluate_detection_modes(detector, iterate_dataset(dataset, numbers),
+                                             ('cascade', 'single_small', 'single_large', 'chance'),
+                                             progress=progress)
+    modes['control'] = metrics.evaluate_detection(metrics.ControlDetector(), iterate_dataset(dataset, numbers),
+                                                  method='control', progress=progress)
+    best = modes['two_stage']
+    return {'rectangle_metric': best.rectangle_metric, 'point_metric': best.point_metric, 'images': best.images,
+            'failures': best.failures, 'point_distance_px': best.point_distance_px, 'profile': profile,
+            'modes': {name: evaluation.to_dict() for name, evaluation in modes.items()}}
 
 
 def run(args) -> int:
@@ -87,6 +85,12 @@ def run(args) -> int:
     from deepgrasp_ros.core import recognition_eval as rec
     from deepgrasp_ros.core.training import VARIANTS, TrainConfig, accuracy
     from deepgrasp_ros.errors import InputError
+
+    if args.threads is not None:
+        if args.threads < 1:
+            raise InputError(f'--threads must be at least 1, got {args.threads}')
+        import torch
+        torch.set_num_threads(args.threads)
 
     if (args.model is None) == (args.cv is None):
         raise InputError('give either --model MODEL_DIR|default (evaluate a model) or --cv K (cross-validate)')
@@ -122,6 +126,13 @@ def run(args) -> int:
             print(det['note'])
         if seen:
             print(f'warning: {len(seen)} object(s) of this dataset were in the model\'s training data')
+        if det.get('modes'):
+            from deepgrasp_ros.core.detection_metrics import detection_table
+            # a dataset of objects the model never saw is an object-wise test, else image-wise
+            column = 'image' if seen or not trained_on else 'object'
+            markdown = detection_table({name: {column: entry} for name, entry in det['modes'].items()},
+                                       f'Detection (%), {column}-wise: {len(rects.images)} images of {data}')
+            print(markdown)
     else:
         if args.cv < 2:
             raise InputError(f'--cv must be at least 2, got {args.cv}')

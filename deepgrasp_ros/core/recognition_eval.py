@@ -7,7 +7,7 @@
   cross-validation splits"; it chooses the hyper-parameters (here the number of fine-tuning epochs, per fold).
 - `cross_validate(...)`: k-fold CV, image-wise or object-wise (core/splits.py), one large network per fold per
   variant; accuracy = fraction of test rectangles classified correctly (logit > 0 = graspable).
-- `markdown_tables(...)`: the results in the layout of the paper's Tables I, II and III.
+- `markdown_tables(...)`: the results in the layout of the paper's Tables I and II.
 """
 from __future__ import annotations
 
@@ -27,10 +27,6 @@ TABLE_I_ROWS = (('chance', 'Chance'), ('separate_modalities', 'Sparse AE, separa
                 ('l1_only', 'Sparse AE (L1 reg.)'), ('full', 'Sparse AE, group reg.'))
 TABLE_II_ROWS = (('chance', 'Chance'), ('rgb_only', 'RGB'), ('depth_only', 'Depth'), ('normals_only', 'Surf. Normals'),
                  ('depth_normals', 'Depth + Surf. Normals'), ('full', 'RGB + Depth + Surf. Normals'))
-TABLE_III_ROWS = (('chance', 'Chance'), ('no_mask_scaling', 'SAE, no mask-based scaling'),
-                  ('separate_modalities', 'SAE, separate layer-1 feat.'), ('l1_only', 'SAE, L1 reg.'),
-                  ('full_small', 'SAE, struct. reg., 1st pass only'), ('full_large', 'SAE, struct. reg., 2nd pass only'),
-                  ('full', 'SAE, struct. reg. two-stage'))
 
 
 @dataclass
@@ -242,8 +238,9 @@ def _pct(value) -> str:
     return '—' if value is None or (isinstance(value, float) and np.isnan(value)) else f'{100 * value:.1f}'
 
 
-def markdown_tables(cv: dict | None, detection: dict | None = None) -> str:
-    """Tables I and II (recognition, %) and III (detection, %) with the paper's numbers beside ours."""
+def markdown_tables(cv: dict | None) -> str:
+    """Tables I and II (recognition accuracy, %) with the paper's numbers beside ours (Table III, detection, is
+    core/detection_metrics.detection_table)."""
     lines: list[str] = []
     if cv:
         variants = cv['variants']
@@ -274,15 +271,4 @@ def markdown_tables(cv: dict | None, detection: dict | None = None) -> str:
                       '| Variant | after pretraining | after fine-tuning |', '|---|---|---|']
             lines += [f"| {k} | {v['mean_modes_used_pretrained']:.2f} | {v['mean_modes_used_final']:.2f} |"
                       for k, v in mode_rows]
-    if detection:
-        lines += ['', 'Table III: detection (%), point and rectangle metrics', '',
-                  '| Algorithm | Image-wise Point | Image-wise Rect | Object-wise Point | Object-wise Rect |',
-                  '|---|---|---|---|---|']
-        for key, label in TABLE_III_ROWS:
-            d = detection.get(key)
-            if d is None:
-                continue
-            cells = [_pct((d.get(split) or {}).get(metric)) for split in ('image', 'object')
-                     for metric in ('point_metric', 'rectangle_metric')]
-            lines.append(f'| {label} | ' + ' | '.join(cells) + ' |')
     return '\n'.join(lines) + '\n'
