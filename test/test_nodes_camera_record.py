@@ -153,3 +153,18 @@ def test_run_help_names_the_services():
     result = subprocess.run([sys.executable, '-m', 'deepgrasp_ros.cli', 'run', '--help'], capture_output=True,
                             text=True, timeout=60)
     assert result.returncode == 0 and '/deepgrasp/detection/detect_grasp' in result.stdout
+
+
+def test_run_sets_the_loopback_profile_itself_and_stops_after_duration(tmp_path):
+    env = loopback_environment()
+    env.pop('FASTRTPS_DEFAULT_PROFILES_FILE')  # deepgrasp run must set it; discovery stays LOCALHOST
+    summary = tmp_path / 'run.json'
+    result = subprocess.run(deepgrasp_command('run', '--source', 'none', '--no-fake-robot', '--duration', '3',
+                                              '--json', str(summary), '--ros-args', '-p', 'mode:=chance'),
+                            env=env, capture_output=True, text=True, timeout=180)
+    assert result.returncode == 0, result.stdout + result.stderr
+    report = json.loads(summary.read_text())
+    assert report['fastdds_profile'].endswith('fastdds_localhost.xml')
+    assert report['services']['detect_grasp'] == '/deepgrasp/detection/detect_grasp'
+    assert f'/{NAMESPACE}/fake_camera' not in report['nodes']  # --source none: a real camera feeds the topics
+    assert 'deepgrasp run: stopped' in result.stdout
