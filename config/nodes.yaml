@@ -44,6 +44,7 @@
     max_frame_age: 1.0           # seconds: the service refuses to work when the newest camera frame is older
     max_mask_lag: 10.0           # seconds the newest mask's frame may lag behind that (a slow table-plane fit)
     min_valid_depth: 0.01        # fraction of valid depth pixels below which a frame is refused
+    torch_threads: 0             # CPU threads for the networks; 0 = torch's default (1 helps on a busy machine)
     pre_grasp_distance: 0.10     # metres back along the approach for the pre-grasp pose (the paper's 10 cm)
 
 /**/grasp_pose:

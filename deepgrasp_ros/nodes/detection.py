@@ -37,6 +37,7 @@ PARAMETERS = {
     'queue_size': 'newest messages kept per topic for matching by stamp',
     'max_frame_age': 'seconds: the service refuses to work when the newest camera frame is older (stale camera)',
     'max_mask_lag': 'seconds the frame of the newest object mask may be older than that (segmentation lag)',
+    'torch_threads': 'CPU threads for the networks; 0 = torch\'s default (1 is faster on a busy, shared machine)',
     'min_valid_depth': 'fraction of valid depth pixels below which a frame is refused',
     'pre_grasp_distance': 'metres back along the approach direction for the pre-grasp pose',
 }
@@ -52,6 +53,9 @@ class DetectionNode(Node):
         if s['top_k'] < 1 or s['max_frame_age'] <= 0 or s['queue_size'] < 1:
             raise InputError('detection: top_k and queue_size must be >= 1 and max_frame_age > 0')
         self.base_T_camera, self.base_frame = common.robot_base(s['robot'])
+        if s['torch_threads'] > 0:
+            import torch
+            torch.set_num_threads(s['torch_threads'])
         if detector is None:
             from deepgrasp_ros.core.detector import load_detector
             from deepgrasp_ros.core.robot_profiles import load_robot_profile
