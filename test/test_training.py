@@ -101,3 +101,18 @@ def test_network_refuses_inputs_of_the_wrong_size():
     pre = Preprocessor(channels=('depth',)).fit(separable(10, 5)[0])
     with pytest.raises(InputError, match='inputs'):
         TwoStageModel(pre, net, net)
+
+
+def test_feature_figure_counts_modes_and_draws_one_row_per_unit(tmp_path):
+    import cv2
+    from deepgrasp_ros.core.feature_figure import mean_modes_used, render_features, write_feature_figure
+    w = np.zeros((3, 7 * 576))
+    w[0, :576] = 1.0                     # depth only
+    w[1, :576], w[1, 4 * 576:] = 1.0, 0.5   # depth + the three normals
+    w[2] = 0.3                           # every mode
+    assert mean_modes_used(w) == (1 + 4 + 7) / 3
+    image = render_features(w, ('depth', 'Y', 'U', 'V', 'nx', 'ny', 'nz'), cell=1, gap=1)
+    assert image.shape == (3 * 25 + 1, 7 * 25 + 1)
+    assert np.all(image[1:25, 1:25] == 255) and np.all(image[1:25, 26:50] == 127)   # unit 0: depth on, Y flat
+    path = write_feature_figure(tmp_path / 'f.png', w, ('depth', 'Y', 'U', 'V', 'nx', 'ny', 'nz'), columns=2)
+    assert cv2.imread(str(path)).shape[1] > 2 * 7 * 24

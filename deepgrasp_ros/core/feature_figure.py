@@ -52,16 +52,26 @@ def render_features(weights_units_by_inputs: np.ndarray, channels, max_units: in
     return image
 
 
-def write_feature_figure(path, weights_units_by_inputs: np.ndarray, channels, max_units: int = 64) -> Path:
-    """Write the feature picture as PNG with a one-line header naming the channels; returns the path."""
+def write_feature_figure(path, weights_units_by_inputs: np.ndarray, channels, max_units: int = 64,
+                         columns: int = 4) -> Path:
+    """Write the feature picture as PNG: `columns` blocks of units side by side, each headed by the channel names."""
     import cv2
-    body = render_features(weights_units_by_inputs, channels, max_units)
-    header = np.full((18, body.shape[1]), 255, np.uint8)
-    tile = (body.shape[1] - 2) // max(len(channels), 1)
-    for c, name in enumerate(channels):
-        cv2.putText(header, str(name), (4 + c * tile, 13), cv2.FONT_HERSHEY_SIMPLEX, 0.4, 0, 1, cv2.LINE_AA)
+    w = np.asarray(weights_units_by_inputs)
+    used = modes_used_per_unit(w, unit_modes(w.shape[1]), USED_MODE_THRESHOLD)
+    order = np.argsort(used, kind='stable')[:max_units]
+    blocks = [part for part in np.array_split(order, max(1, min(columns, len(order)))) if len(part)]
+    images = []
+    for part in blocks:
+        body = render_features(w[part], channels, max_units=len(part))
+        header = np.full((18, body.shape[1]), 255, np.uint8)
+        tile = (body.shape[1] - 2) // max(len(channels), 1)
+        for c, name in enumerate(channels):
+            cv2.putText(header, str(name), (4 + c * tile, 13), cv2.FONT_HERSHEY_SIMPLEX, 0.4, 0, 1, cv2.LINE_AA)
+        images.append(np.vstack([header, body]))
+    height = max(image.shape[0] for image in images)
+    padded = [np.pad(image, ((0, height - image.shape[0]), (0, 12)), constant_values=255) for image in images]
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(str(path), np.vstack([header, body])):
+    if not cv2.imwrite(str(path), np.hstack(padded)):
         raise OSError(f'could not write the feature figure {path}')
     return path
