@@ -331,3 +331,14 @@ def _box_mask(x0, y0, x1, y1) -> np.ndarray:
     mask = np.zeros((480, 640), bool)
     mask[y0:y1 + 1, x0:x1 + 1] = True
     return mask
+
+
+def test_colour_background_only_like_the_cornell_dataset():
+    """The Cornell dataset ships colour backgrounds only (pcdbNNNNr.png): the authors' colour-difference path."""
+    scene = three_object_scene(30.0)
+    rng = np.random.default_rng(9)
+    background_color, _ = empty_table(rng)
+    color, depth = scene.frame(rng)
+    result = segment_objects(color, depth, CAMERA, background_color=background_color)
+    assert result.method == 'background' and result.info['cue'] == 'color'
+    assert result.count == 3 and min(best_ious(scene.labels, result.labels)) > 0.9

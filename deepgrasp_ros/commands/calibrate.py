@@ -35,8 +35,8 @@ def run(args) -> int:
     result = calibrate_from_csv(args.pairs)
     print(f'base_T_camera from {result.residuals_m.shape[0]} point pairs ({args.pairs}):')
     for row in result.transform:
-        print('  [' + ', '.join(f'{value: .6f}' for value in row) + ']')
-    t, q = result.translation, result.quaternion_xyzw
+        print('  [' + ', '.join(f'{_clean(value): .6f}' for value in row) + ']')
+    t, q = [_clean(v) for v in result.translation], [_clean(v) for v in result.quaternion_xyzw]
     print(f'translation (m):      [{t[0]:.6f}, {t[1]:.6f}, {t[2]:.6f}]')
     print(f'rotation_xyzw:        [{q[0]:.6f}, {q[1]:.6f}, {q[2]:.6f}, {q[3]:.6f}]'
           f'   ({math.degrees(rotation_angle(result.rotation)):.2f} deg)')
@@ -47,7 +47,7 @@ def run(args) -> int:
     print('config form (the base_T_camera of a profile in config/robots.yaml, row-major):')
     print('  base_T_camera:')
     for row in result.transform:
-        print('    - [' + ', '.join(f'{value:.6f}' for value in row) + ']')
+        print('    - [' + ', '.join(f'{_clean(value):.6f}' for value in row) + ']')
     if args.json:
         payload = dict(result.to_dict(), pairs_file=str(args.pairs))
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
@@ -58,3 +58,8 @@ def run(args) -> int:
               f're-measure it')
         return 1
     return 0
+
+
+def _clean(value: float) -> float:
+    """Round to the printed precision without a '-0.000000'."""
+    return round(float(value), 6) + 0.0

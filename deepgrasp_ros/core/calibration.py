@@ -69,7 +69,8 @@ def solve_rigid_transform(camera_points, base_points) -> CalibrationResult:
     camera = np.asarray(camera_points, dtype=np.float64)
     base = np.asarray(base_points, dtype=np.float64)
     if camera.ndim != 2 or camera.shape[1] != 3 or base.shape != camera.shape:
-        raise InputError(f'calibration needs two (N, 3) point arrays of equal size, got {camera.shape} and {base.shape}')
+        raise InputError(f'calibration needs two (N, 3) point arrays of equal size, got {camera.shape} and '
+                         f'{base.shape}')
     if not (np.all(np.isfinite(camera)) and np.all(np.isfinite(base))):
         raise InputError('calibration points contain NaN or infinite values')
     count = camera.shape[0]
@@ -79,7 +80,8 @@ def solve_rigid_transform(camera_points, base_points) -> CalibrationResult:
     for name, points in (('camera', camera), ('base', base)):
         spread = np.linalg.svd(points - points.mean(axis=0), compute_uv=False)
         if spread[1] < COLLINEAR_SPREAD_M * math.sqrt(count):
-            raise InputError(f'the {name} points are collinear (they spread only {spread[1] / math.sqrt(count) * 1000:.2f} '
+            off_line_mm = spread[1] / math.sqrt(count) * 1000
+            raise InputError(f'the {name} points are collinear (they spread only {off_line_mm:.2f} '
                              f'mm off their best line): a rotation about that line is undetermined; mark points '
                              f'that span a plane or a volume')
     camera_centre, base_centre = camera.mean(axis=0), base.mean(axis=0)

@@ -98,7 +98,8 @@ def equivalent_tool_rotations(grasp_rotation, robot: str) -> tuple[np.ndarray, n
             tool_rotation_from_grasp(flip_about_approach(grasp_rotation), robot))
 
 
-def tool_pose_from_grasp(position, grasp_rotation, robot: str, standoff_m: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+def tool_pose_from_grasp(position, grasp_rotation, robot: str,
+                         standoff_m: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Tool-frame pose for a grasp: orientation converted, position moved back by standoff_m along the approach.
 
     standoff_m is for a tool frame that does not sit at the grasp point (both tool frames here sit between the

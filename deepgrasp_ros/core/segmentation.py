@@ -62,7 +62,8 @@ REFERENCE_AREA = 640 * 480
 class SegmentationResult:
     """labels: int32 (H, W), 0 = table/background, 1..K = objects, largest first.
 
-    method: 'background' (depth, with colour as the secondary cue), 'color' (colour background only) or 'plane'.
+    method: 'background' (background depth, colour as the secondary cue; info['cue'] == 'color' when only a
+    background colour was given) or 'plane' (table-plane fit, no background).
     plane: (4,) [nx, ny, nz, d] with n . X + d = 0 in the camera frame, n unit and pointing towards the camera
     (height above the table = n . X + d), or None.
     """
@@ -199,7 +200,8 @@ def segment_objects(color, depth, intrinsics: CameraIntrinsics | None = None, ba
         foreground = _background_foreground(color, depth, background_color, _as_depth(background_depth,
                                             'background depth'), p)
     elif background_color is not None and color is not None:
-        method = 'color'
+        method = 'background'
+        info['cue'] = 'color'   # colour background only (the Cornell dataset's backgrounds)
         foreground = _despeckle(_color_difference(color, _as_color(background_color, 'background colour'), p) >
                                 p['color_threshold'])
     else:

@@ -131,7 +131,8 @@ def extrinsic_from_dict(data, source: str = 'extrinsic') -> np.ndarray:
     if isinstance(data, (list, tuple, np.ndarray)):
         data = {'matrix': data}
     if not isinstance(data, Mapping):
-        raise InputError(f'{source}: expected a mapping with translation/rotation_xyzw or matrix, got {type(data).__name__}')
+        raise InputError(f'{source}: expected a mapping with translation/rotation_xyzw or matrix, '
+                         f'got {type(data).__name__}')
     if 'matrix' in data:
         try:
             matrix = np.asarray(data['matrix'], dtype=np.float64)
