@@ -241,6 +241,8 @@ def test_bad_rectangle_and_depth_inputs_are_clear():
         grasp_pose_from_rectangle(np.full((4, 2), np.nan), depth, CAMERA)
     with pytest.raises(GraspPoseError, match=r'\(H, W\)'):
         grasp_pose_from_rectangle(np.zeros((4, 2)), np.zeros(5), CAMERA)
+    with pytest.raises(GraspPoseError, match='depth_from_16uc1'):
+        grasp_pose_from_rectangle(np.zeros((4, 2)) + 10, (depth * 1000).astype(np.uint16), CAMERA)
     with pytest.raises(GraspPoseError, match='aspect ratio'):
         grasp_pose_from_rectangle(np.zeros((4, 2)) + 10, depth[:, :400], CAMERA)
 

@@ -221,8 +221,17 @@ def _as_depth(depth) -> np.ndarray:
         array = array[:, :, 0]
     if array.ndim != 2 or array.size == 0:
         raise GraspPoseError('bad_depth', f'depth must be an (H, W) image in metres, got shape {array.shape}')
-    array = array.astype(np.float64)
-    return np.where(np.isfinite(array) & (array > 0.0), array, np.nan)
+    if not np.issubdtype(array.dtype, np.floating):
+        raise GraspPoseError('bad_depth', f'depth must be float metres (NaN invalid), got {array.dtype}; convert '
+                             f'16UC1 millimetres with rgbd.depth_from_16uc1 first')
+    return array   # validity (finite and > 0) is checked only in the windows used, not over the whole image
+
+
+def _valid_depth(values: np.ndarray) -> np.ndarray:
+    """float64 copy of a depth window with NaN wherever it is not a positive finite distance."""
+    values = values.astype(np.float64)
+    with np.errstate(invalid='ignore'):
+        return np.where(np.isfinite(values) & (values > 0.0), values, np.nan)
 
 
 def _intrinsics_for(intrinsics, width: int, height: int):
@@ -262,7 +271,7 @@ def _central_third(depth, corners, centre, u_dir, v_dir, width_px, height_px):
     across = offsets @ v_dir
     half_third = max(width_px / 6.0, 0.5)   # at least the centre pixel column for very thin rectangles
     inside = (np.abs(along) <= half_third) & (np.abs(across) <= max(height_px / 2.0, 0.5))
-    z = depth[grid_v, grid_u]
+    z = _valid_depth(depth[y0:y1 + 1, x0:x1 + 1])
     keep = inside & np.isfinite(z)
     return grid_u[keep].astype(np.float64), grid_v[keep].astype(np.float64), z[keep]
 
@@ -276,7 +285,7 @@ def _fit_normal(depth, camera, centre, z_ref: float, radius_m: float):
         u0, v0 = int(round(centre[0])), int(round(centre[1]))
         ys, xs = np.mgrid[max(v0 - r, 0):min(v0 + r, rows - 1) + 1, max(u0 - r, 0):min(u0 + r, cols - 1) + 1]
         distance2 = (xs - centre[0]) ** 2 + (ys - centre[1]) ** 2
-        z = depth[ys, xs]
+        z = _valid_depth(depth[ys[0, 0]:ys[-1, 0] + 1, xs[0, 0]:xs[0, -1] + 1])
         keep = (distance2 <= radius_px ** 2) & np.isfinite(z)
         if keep.sum() >= MIN_NORMAL_POINTS:
             break

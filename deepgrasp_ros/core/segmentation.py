@@ -650,20 +650,18 @@ def _ransac_plane(points, p):
     rng = np.random.default_rng(int(p['seed']))
     sample = flat[rng.choice(flat.shape[0], size=min(int(p['ransac_sample']), flat.shape[0]), replace=False)]
     threshold = float(p['ransac_inlier_m'])
-    best_count, best_plane = 0, None
     triples = rng.integers(0, sample.shape[0], size=(int(p['ransac_iterations']), 3))
-    for i, j, k in triples:
-        normal = np.cross(sample[j] - sample[i], sample[k] - sample[i])
-        norm = np.linalg.norm(normal)
-        if norm < 1e-9:
-            continue
-        normal /= norm
-        count = int(np.count_nonzero(np.abs((sample - sample[i]) @ normal) <= threshold))
-        if count > best_count:
-            best_count, best_plane = count, (normal, -float(normal @ sample[i]))
-    if best_plane is None:
+    a, b, c = sample[triples[:, 0]], sample[triples[:, 1]], sample[triples[:, 2]]
+    normals = np.cross(b - a, c - a)                      # all hypotheses at once
+    norms = np.linalg.norm(normals, axis=1)
+    good = norms > 1e-9
+    if not np.any(good):
         return None, 0.0
-    normal, offset = best_plane
+    normals = normals[good] / norms[good, None]
+    offsets = -np.einsum('ij,ij->i', normals, a[good])
+    counts = np.count_nonzero(np.abs(sample @ normals.T + offsets) <= threshold, axis=0)
+    best = int(np.argmax(counts))
+    normal, offset = normals[best], float(offsets[best])
     subset = flat[::max(1, flat.shape[0] // 40000)]
     for _ in range(2):   # least-squares refinement on the inliers (total least squares: smallest eigenvector)
         inliers = subset[np.abs(subset @ normal + offset) <= threshold]
@@ -685,9 +683,9 @@ def _table_region(table: np.ndarray) -> np.ndarray:
     labels, count = ndimage.label(table)
     if count == 0:
         return np.zeros(table.shape, bool)
-    largest = labels == (np.argmax(np.bincount(labels.ravel())[1:]) + 1)
-    ys, xs = np.nonzero(largest)
-    hull = cv2.convexHull(np.column_stack([xs, ys]).astype(np.int32))
+    largest = (labels == (np.argmax(np.bincount(labels.ravel())[1:]) + 1)).astype(np.uint8)
+    contours, _ = cv2.findContours(largest, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    hull = cv2.convexHull(np.concatenate(contours, axis=0))   # the hull of the outline is the hull of the region
     region = np.zeros(table.shape, np.uint8)
     cv2.fillConvexPoly(region, hull, 1)
     return region > 0
