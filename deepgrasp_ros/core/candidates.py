@@ -150,6 +150,11 @@ class CandidateBoxes:
     def __len__(self) -> int:
         return int(len(self.rows))
 
+    def subset(self, index) -> 'CandidateBoxes':
+        """The boxes at `index` (a slice or index array), same size and column grid."""
+        return CandidateBoxes(self.height, self.width, self.rows[index], self.cols[index], self.corners[index],
+                              self.column_grid)
+
     def features(self, canvas):
         """The boxes' FeatureBatch from their canvas (the fast path)."""
         return canvas.box_features(self.rows, self.cols, self.height, self.width, column_grid=self.column_grid)

@@ -23,6 +23,7 @@ from deepgrasp_ros.core.candidates import (SearchProfile, check_image_fits, iter
                                            search_region)
 from deepgrasp_ros.errors import InputError
 
+CHUNK = 256  # rectangles per feature/network step (see _chunks)
 MODES = ('cascade', 'exhaustive', 'single_small', 'single_large', 'chance')
 MODE_ALIASES = {'two_stage': 'cascade', 'two-stage': 'cascade', 'first_pass': 'single_small',
                 'second_pass': 'single_large'}
@@ -75,47 +76,70 @@ def _canonical_mode(mode: str) -> str:
 
 
 def network_inputs(model, batch) -> np.ndarray:
-    """Network inputs (N, F) float32 of a FeatureBatch: `model.inputs(batch)`, computed in one fused torch pass.
+    """Network inputs (N, F) float32 of a FeatureBatch: `model.inputs(batch)`, computed in three in-place passes.
 
     For the project's `Preprocessor` the whole transform (per-patch depth whitening with the std floor, per-feature
     mean, per-channel std, masking, mask-based scaling per mode with the cap) collapses to
-    ``(v - mean) * mask * c[n, mode]`` with ``c = 1 / (std_mode * max(visible fraction, cap))``, which torch runs
-    multi-threaded without the intermediate arrays; tests check it equals `model.inputs` to float precision. Any
-    other preprocessor goes through `model.inputs`.
+    ``(v - mean) * mask * c[n, mode]`` with ``c = 1 / (std_mode * max(visible fraction, cap))``. It relies on
+    masked-out values being 0, which `features.py` guarantees; tests check it equals `model.inputs`. Any other
+    preprocessor goes through `model.inputs`.
     """
     from deepgrasp_ros.core.preprocessing import Preprocessor
 
     pre = getattr(model, 'preprocessor', None)
     if type(pre) is not Preprocessor or not pre.fitted or not hasattr(model, 'inputs'):
         return model.inputs(batch)
-    import torch
-
     from deepgrasp_ros.core.features import CHANNELS, PATCH
 
     n = len(batch)
+    r = len(pre.channels)
     index = [CHANNELS.index(c) for c in pre.channels]
-    values = torch.from_numpy(np.ascontiguousarray(batch.values)).view(n, len(CHANNELS), PATCH * PATCH)
-    masks = torch.from_numpy(np.ascontiguousarray(batch.mask)).view(n, len(CHANNELS), PATCH * PATCH)
+    values = np.asarray(batch.values, dtype=np.float32).reshape(n, len(CHANNELS), PATCH * PATCH)
+    masks = np.asarray(batch.mask, dtype=bool).reshape(n, len(CHANNELS), PATCH * PATCH)
     if index != list(range(len(CHANNELS))):
         values, masks = values[:, index], masks[:, index]
-    m = masks.to(torch.float32)
-    v = values * m
+    visible = np.count_nonzero(masks, axis=2).astype(np.float32)           # (N, R)
+    means = pre.feature_means.reshape(1, r, PATCH * PATCH)
+    out = np.subtract(values, means)                                       # (N, R, 576), the one allocation
     if 'depth' in pre.channels:
         k = pre.channels.index('depth')
-        md = m[:, k]
-        count = md.sum(1, dtype=torch.float64)
-        mean = (v[:, k].sum(1, dtype=torch.float64) / count.clamp(min=1.0)).to(torch.float32)
-        centred = (v[:, k] - mean[:, None]) * md
-        var = (centred.double() ** 2).sum(1) / (count - 1.0).clamp(min=1.0)
-        std = var.sqrt().clamp(min=pre.depth_std_floor).to(torch.float32)
-        v = v.clone() if v is values else v
-        v[:, k] = centred / std[:, None]
-    means = torch.from_numpy(pre.feature_means).view(1, len(pre.channels), PATCH * PATCH)
-    scale = 1.0 / torch.from_numpy(pre.channel_stds).view(1, -1)
+        d, md = values[:, k], masks[:, k]
+        count = visible[:, k].astype(np.float64)
+        mean = d.sum(axis=1, dtype=np.float64) / np.maximum(count, 1.0)
+        centred = (d - mean[:, None].astype(np.float32)) * md
+        var = np.einsum('ij,ij->i', centred, centred, dtype=np.float64) / np.maximum(count - 1.0, 1.0)
+        std = np.maximum(np.sqrt(var), pre.depth_std_floor).astype(np.float32)
+        np.subtract(centred / std[:, None], means[:, k], out=out[:, k])
+    scale = np.float32(1.0) / pre.channel_stds.reshape(1, r).astype(np.float32)
     if pre.mask_scaling:
-        scale = scale / m.mean(2).clamp(min=pre.cap_fraction)
-    out = (v - means) * (m * scale.expand(n, -1)[:, :, None])
-    return out.reshape(n, -1).numpy()
+        scale = scale / np.maximum(visible / np.float32(PATCH * PATCH), np.float32(pre.cap_fraction))
+    else:
+        scale = np.broadcast_to(scale, (n, r))
+    np.multiply(out, masks, out=out)
+    np.multiply(out, scale[:, :, None].astype(np.float32), out=out)
+    return out.reshape(n, -1)
+
+
+def _chunks(boxes, size: int):
+    """Candidate blocks of one canvas regrouped into chunks of at most `size` rectangles (big blocks are split).
+
+    Small chunks keep every intermediate array (features, inputs, activations) at a few MB: they stay in cache and
+    the allocator reuses their memory, where angle-sized arrays (tens of MB) stream through RAM and are freshly
+    mapped (page-faulted) on every operation, which made whitening cost more than the networks.
+    """
+    chunk, count = [], 0
+    for block in boxes:
+        start = 0
+        while start < len(block):
+            take = min(size - count, len(block) - start)
+            chunk.append(block.subset(slice(start, start + take)))
+            count += take
+            start += take
+            if count >= size:
+                yield chunk
+                chunk, count = [], 0
+    if chunk:
+        yield chunk
 
 
 class _TopPool:
@@ -131,6 +155,13 @@ class _TopPool:
     def add(self, scores: np.ndarray, corners: np.ndarray, inputs: np.ndarray | None = None,
             extra: np.ndarray | None = None) -> None:
         """Merge a chunk; `inputs` (network input rows) and `extra` (per-row numbers) travel with their rows."""
+        if len(self.scores) >= self.size:  # full: only rows that beat the current worst can enter
+            beat = np.flatnonzero(scores > self.scores.min())
+            if len(beat) == 0:
+                return
+            scores, corners = scores[beat], corners[beat]
+            inputs = inputs[beat] if inputs is not None else None
+            extra = extra[beat] if extra is not None else None
         if len(scores) > self.size:
             keep = np.argpartition(-scores, self.size - 1)[:self.size]
             scores, corners = scores[keep], corners[keep]
@@ -262,38 +293,37 @@ class GraspDetector:
         total = 0
         heat = {'angle_index': [], 'left': [], 'right': [], 'score': []} if heatmap else None
         for angle in iterate_candidates(frame, region, self.profile):
-            if angle.count == 0:
-                continue
-            corners = np.concatenate([b.corners for b in angle.boxes])
-            total += len(corners)
-            scores = {}
-            inputs = None
-            if need_features:
-                t0 = time.perf_counter()
-                batch = FeatureBatch.concatenate([b.features(angle.canvas) for b in angle.boxes])
-                t1 = time.perf_counter()
-                inputs = network_inputs(self.model, batch)
-                del batch
-                timing['features'] += (t1 - t0) * 1e3
-                timing['whitening'] += (time.perf_counter() - t1) * 1e3
-                for net, needed in (('small', need_small), ('large', need_large_all)):
-                    if needed:
-                        t0 = time.perf_counter()
-                        scores[net] = getattr(self.model, net).logits(inputs)
-                        timing[net] += (time.perf_counter() - t0) * 1e3
-            if 'chance' in modes:
-                scores['chance'] = rng.random(len(corners)).astype(np.float32)
-            for m, pool in pools.items():
-                net = {'cascade': 'small', 'single_small': 'small', 'exhaustive': 'large', 'single_large': 'large',
-                       'chance': 'chance'}[m]
-                pool.add(scores[net], corners, inputs if m == 'cascade' and not need_large_all else None,
-                         extra=scores.get('large') if m == 'cascade' and need_large_all else None)
-            if heat is not None:
-                first = scores.get('small', scores.get('large', scores.get('chance')))
-                heat['angle_index'].append(np.full(len(corners), angle.angle_index))
-                heat['left'].append(0.5 * (corners[:, 0] + corners[:, 3]))
-                heat['right'].append(0.5 * (corners[:, 1] + corners[:, 2]))
-                heat['score'].append(first)
+            for chunk in _chunks(angle.boxes, CHUNK):
+                corners = np.concatenate([b.corners for b in chunk])
+                total += len(corners)
+                scores = {}
+                inputs = None
+                if need_features:
+                    t0 = time.perf_counter()
+                    batch = FeatureBatch.concatenate([b.features(angle.canvas) for b in chunk])
+                    t1 = time.perf_counter()
+                    inputs = network_inputs(self.model, batch)
+                    del batch
+                    timing['features'] += (t1 - t0) * 1e3
+                    timing['whitening'] += (time.perf_counter() - t1) * 1e3
+                    for net, needed in (('small', need_small), ('large', need_large_all)):
+                        if needed:
+                            t0 = time.perf_counter()
+                            scores[net] = getattr(self.model, net).logits(inputs)
+                            timing[net] += (time.perf_counter() - t0) * 1e3
+                if 'chance' in modes:
+                    scores['chance'] = rng.random(len(corners)).astype(np.float32)
+                for m, pool in pools.items():
+                    net = {'cascade': 'small', 'single_small': 'small', 'exhaustive': 'large',
+                           'single_large': 'large', 'chance': 'chance'}[m]
+                    pool.add(scores[net], corners, inputs if m == 'cascade' and not need_large_all else None,
+                             extra=scores.get('large') if m == 'cascade' and need_large_all else None)
+                if heat is not None:
+                    first = scores.get('small', scores.get('large', scores.get('chance')))
+                    heat['angle_index'].append(np.full(len(corners), angle.angle_index))
+                    heat['left'].append(0.5 * (corners[:, 0] + corners[:, 3]))
+                    heat['right'].append(0.5 * (corners[:, 1] + corners[:, 2]))
+                    heat['score'].append(first)
         if total == 0:
             raise InputError(f'no candidate rectangle of profile {self.profile.name!r} fits on the object (it is '
                              f'smaller than half the smallest rectangle or lies at the image border)')
