@@ -326,6 +326,7 @@ def test_after_bad_input_a_good_frame_gives_a_grasp(detection_graph):
     x, y = result['rectangle']['center']
     assert 250 < x < 390 and 170 < y < 310, 'the grasp should be on the box in the middle of the image'
     assert result['timing_ms']['total'] > 0
+    assert result['stamp_sec_nanosec'] == [info.header.stamp.sec, info.header.stamp.nanosec]
     assert probe.spin_until(lambda: len(rectangles) == 1, 10.0)
     rectangle = rectangles[-1][1]
     assert rectangle.header.stamp == info.header.stamp and rectangle.header.frame_id == 'camera_optical'

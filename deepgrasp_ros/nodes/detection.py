@@ -157,6 +157,7 @@ class DetectionNode(Node):
             'score': round(scores[chosen], 5),
             'rank': chosen + 1,
             'stamp': round(frame.stamp_s, 6),
+            'stamp_sec_nanosec': [int(frame.header.stamp.sec), int(frame.header.stamp.nanosec)],
             'image_frame_id': frame.header.frame_id,
             'rectangle': rectangle,
             'width_m': round(float(pose.width_m), 4),
