@@ -43,6 +43,8 @@ def register(subparsers) -> None:
     parser.add_argument('--seed', type=int, default=0, help='seed for folds, validation split, initialisation')
     parser.add_argument('--profile', default='dataset', help='detection search profile (config/detector.yaml)')
     parser.add_argument('--no-detection', action='store_true', help='model mode: recognition only')
+    parser.add_argument('--max-images', type=int, metavar='N',
+                        help='use only the first N images of the dataset (a reproducible prefix)')
     parser.add_argument('--cache', metavar='NPZ', help='feature cache file (read if present, else written)')
     parser.add_argument('--threads', type=int, metavar='N',
                         help='torch CPU threads (default: torch\'s choice; 1 is faster on a loaded shared machine)')
@@ -96,7 +98,7 @@ def run(args) -> int:
         raise InputError('give either --model MODEL_DIR|default (evaluate a model) or --cv K (cross-validate)')
     data = Path(args.data)
     progress = not args.no_progress
-    rects = rec.rectangles_cached(data, args.cache, progress)
+    rects = rec.rectangles_cached(data, args.cache, progress, args.max_images)
     result: dict = {'data': str(data.resolve()), 'images': len(rects.images), 'rectangles': len(rects),
                     'positives': int(rects.labels.sum()), 'chance_recognition_accuracy': 0.5,
                     'majority_class_accuracy': float(max(rects.labels.mean(), 1 - rects.labels.mean()))}

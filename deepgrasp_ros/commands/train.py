@@ -43,6 +43,8 @@ def register(subparsers) -> None:
     parser.add_argument('--precision', choices=('mixed', 'float64'), default='mixed',
                         help='float32 data terms with float64 parameters and penalties (default) or all float64')
     parser.add_argument('--float32-weights', action='store_true', help='store weights as float32 (default float16)')
+    parser.add_argument('--max-images', type=int, metavar='N',
+                        help='use only the first N images of the dataset (a reproducible prefix)')
     parser.add_argument('--cache', metavar='NPZ', help='feature cache file (read if present, else written)')
     parser.add_argument('--threads', type=int, metavar='N',
                         help='torch CPU threads (default: torch\'s choice; 1 is faster on a loaded shared machine)')
@@ -79,7 +81,7 @@ def run(args) -> int:
     data = Path(args.data)
     out = Path(args.out).resolve()
     progress = not args.no_progress
-    rects = rec.rectangles_cached(data, args.cache, progress)
+    rects = rec.rectangles_cached(data, args.cache, progress, args.max_images)
     reserved = rec.reserved_objects(rects.object_ids)
     if reserved and (out == MODELS_DIR.resolve() or MODELS_DIR.resolve() in out.parents):
         raise InputError(f'{data} contains reserved test objects {reserved[:10]} (ids 900..999); the shipped model '
@@ -113,6 +115,7 @@ def run(args) -> int:
         'command': 'deepgrasp train ' + ' '.join(f'--{k.replace("_", "-")} {v}' for k, v in sorted(vars(args).items())
                                                  if k not in ('func', 'command') and v not in (None, False)),
         'data': {'folder': str(data.resolve()), 'recipe': recipe, 'images': len(rects.images),
+                 'max_images': args.max_images, 'image_numbers': [min(rects.images), max(rects.images)],
                  'rectangles': len(rects), 'positives': int(rects.labels.sum()),
                  'skipped_rectangles': rects.skipped_rectangles,
                  'train_images': len(train.images), 'train_rectangles': len(train),

@@ -47,9 +47,10 @@ class RectangleSet:
         return sorted(set(int(n) for n in self.image_numbers))
 
     def take_images(self, numbers: Sequence[int]) -> 'RectangleSet':
-        keep = np.isin(self.image_numbers, np.asarray(list(numbers), dtype=np.int64))
+        wanted = set(int(i) for i in numbers)
+        keep = np.isin(self.image_numbers, np.asarray(sorted(wanted), dtype=np.int64))
         return RectangleSet(self.batch.take(np.flatnonzero(keep)), self.labels[keep], self.image_numbers[keep],
-                            {n: o for n, o in self.object_ids.items() if n in set(int(i) for i in numbers)})
+                            {n: o for n, o in self.object_ids.items() if n in wanted})
 
 
 def load_rectangles(folder, numbers: Sequence[int] | None = None, progress: bool = False) -> RectangleSet:
@@ -109,12 +110,24 @@ def load_rectangle_cache(path) -> RectangleSet:
                             int(data['skipped']))
 
 
-def rectangles_cached(folder, cache=None, progress: bool = False) -> RectangleSet:
-    """load_rectangles, reading / writing the feature cache file `cache` when given (stale caches are the caller's
-    business: the cache is keyed by path only)."""
+def first_images(folder, max_images: int | None) -> list[int] | None:
+    """The first `max_images` image numbers of a dataset (None = all): a reproducible prefix of a larger dataset."""
+    if max_images is None:
+        return None
+    if max_images < 1:
+        raise InputError(f'--max-images must be at least 1, got {max_images}')
+    from deepgrasp_ros.core.cornell import list_image_numbers
+    return list_image_numbers(folder)[:max_images]
+
+
+def rectangles_cached(folder, cache=None, progress: bool = False, max_images: int | None = None) -> RectangleSet:
+    """load_rectangles (of the first max_images images, or all), reading / writing the feature cache file `cache`
+    when given (stale caches are the caller's business: the cache is keyed by path only)."""
     if cache is not None and Path(cache).is_file():
-        return load_rectangle_cache(cache)
-    rects = load_rectangles(folder, progress=progress)
+        rects = load_rectangle_cache(cache)
+        numbers = first_images(folder, max_images)
+        return rects if numbers is None else rects.take_images(numbers)
+    rects = load_rectangles(folder, first_images(folder, max_images), progress=progress)
     if cache is not None:
         save_rectangles(rects, cache)
     return rects
