@@ -312,6 +312,8 @@ def test_stale_frame_and_the_max_frame_age_override(detection_graph):
 
 def test_after_bad_input_a_good_frame_gives_a_grasp(detection_graph):
     node, probe, rectangles = detection_graph
+    debug = probe.listen(f'/{NAMESPACE}/detection/debug_image', Image, common.DEBUG_QOS)
+    probe.spin(1.0)  # the debug image is drawn only while someone subscribes
     color, depth, info = frame_messages(probe.now())
     probe.publish_frame(color, depth, info)
     probe.spin(0.3)
@@ -330,3 +332,9 @@ def test_after_bad_input_a_good_frame_gives_a_grasp(detection_graph):
     assert probe.spin_until(lambda: len(rectangles) == 1, 10.0)
     rectangle = rectangles[-1][1]
     assert rectangle.header.stamp == info.header.stamp and rectangle.header.frame_id == 'camera_optical'
+    assert probe.spin_until(lambda: debug, 10.0), 'no debug image'
+    drawn = common.image_to_color(debug[-1][1])
+    changed = np.any(drawn != common.image_to_color(color), axis=2)
+    assert 0 < changed.mean() < 0.2, 'the rectangles are drawn over the colour image'
+    ys, xs = np.nonzero(changed)
+    assert abs(xs.mean() - x) < 80 and abs(ys.mean() - y) < 80
