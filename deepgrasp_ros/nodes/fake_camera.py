@@ -272,6 +272,8 @@ class FakeCameraNode(Node):
         return getattr(self.source, 'world', None)
 
     def _publish_next(self) -> None:
+        if common.shutting_down(self):
+            return
         frame = self.source.next_frame()
         if frame is None:
             self.get_logger().info('source finished (loop is false); no more frames')
@@ -307,6 +309,11 @@ class FakeCameraNode(Node):
             self.get_logger().info(f'next scene: {self.source.next_scene()}')
         except InputError as error:
             self.get_logger().info(f'scene not changed: {error}')
+
+
+    def destroy_node(self):
+        self.stopping = True
+        return super().destroy_node()
 
 
 def main(args=None) -> int:

@@ -110,6 +110,10 @@ def spin_suite(nodes: list, duration_s: float | None = None, threads: int | None
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        for node in nodes:  # no new timer callbacks while the executor winds down
+            node.stopping = True
+            for timer in list(node.timers):
+                timer.cancel()
         executor.shutdown(timeout_sec=15.0)  # let a running segmentation / detection finish before destroying
         for node in nodes:
             node.destroy_node()
