@@ -189,6 +189,17 @@ def test_flat_coloured_object_found_by_the_colour_cue():
     assert best_ious(scene.labels, segment_objects(color, depth, CAMERA).labels)[0] > 0.9
 
 
+def test_plane_fit_ignores_raised_slabs_longer_than_an_object():
+    """Without a background, a 60 cm raised board (a shelf, a warped table edge) is not a graspable object."""
+    scene = AnalyticScene(20.0)
+    scene.add_plate(0.0, -0.1, 0.30, 0.05, 0.03, (236, 236, 230))   # table-coloured slab, 60 cm long
+    scene.add_plate(0.05, 0.1, 0.04, 0.03, 0.04, (200, 40, 30))      # an object
+    color, depth = scene.frame(np.random.default_rng(10))
+    result = segment_objects(color, depth, CAMERA)
+    assert result.count == 1 and best_ious(scene.labels, result.labels)[1] > 0.9
+    assert segment_objects(color, depth, CAMERA, max_size_m=1.0).count == 2
+
+
 def test_touching_objects_of_different_hue_are_split():
     scene = AnalyticScene(0.0)
     scene.add_plate(-0.03, 0.0, 0.03, 0.03, 0.03, (200, 40, 30))
@@ -325,6 +336,8 @@ def test_real_cornell_frames_plane_fit_finds_the_remote(cornell_samples_dir, num
     bx0, by0, bx1, by1 = CORNELL_REMOTE_BOXES[number]
     box_iou = iou(_box_mask(x0, y0, x1, y1), _box_mask(bx0, by0, bx1, by1))
     assert box_iou > 0.7, (result.bounding_boxes()[:3], box_iou)
+    # the warped foam-board table, the upright board behind it and the floor give no sizeable region
+    assert all(area < 1000 for area in result.areas[1:]), result.areas
 
 
 def _box_mask(x0, y0, x1, y1) -> np.ndarray:

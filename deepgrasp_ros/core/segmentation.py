@@ -43,6 +43,7 @@ DEFAULTS = {
     'color_threshold': 100.0,      # sum over R, G, B of |I - BG| on 0..255 (OFF_THRESH of maskInObject.m)
     'plane_threshold_m': 0.008,    # height above the fitted table plane that counts as object
     'max_height_m': 0.35,          # the paper's objects fit in 0.3 m; higher things are not on-table objects
+    'max_size_m': 0.40,            # plane fit: a raised region longer than this is a warp of the table, not an object
     'ransac_inlier_m': 0.015,      # distance to the plane for a RANSAC inlier (real Kinect tables: noise, warp)
     'ransac_iterations': 300,
     'ransac_sample': 4000,         # points drawn from the image for the RANSAC hypotheses
@@ -212,6 +213,7 @@ def segment_objects(color, depth, intrinsics: CameraIntrinsics | None = None, ba
     labels = clean_labels(foreground, min_area, 0)
     if method == 'plane':
         labels = _drop_smooth_rises(labels, info.pop('rise'), p, color, info.pop('table_color'))
+        labels = _drop_oversized(labels, info.pop('optical_depth'), info.pop('camera'), float(p['max_size_m']))
     if p['split_by_color'] and color is not None and labels.any():
         labels = split_by_hue(labels, color, min_area, float(p['split_hue_deg']))
         labels = merge_same_hue_fragments(labels, color, int(p['merge_gap_px']), 0.5 * float(p['split_hue_deg']))
@@ -477,20 +479,30 @@ def _plane_foreground(depth, intrinsics, p, color=None):
     valid_count = int(np.isfinite(depth).sum())
     if valid_count < 100:
         raise InputError(f'the depth image has only {valid_count} valid pixels: cannot fit the table plane')
+    # Every hypothesis is fitted on a grid of every FIT_STEP-th pixel; only the winner is evaluated at full size.
+    vs, us = np.mgrid[0:rows:FIT_STEP, 0:cols:FIT_STEP].astype(np.float64)
     best = None
     for kind in kinds:
-        z = depth if kind == 'z' else range_to_optical_depth(depth, camera)
-        points = _points(z, camera)
+        zs = depth[::FIT_STEP, ::FIT_STEP].astype(np.float64)
+        if kind == 'range':
+            zs = zs / np.sqrt(((us - camera.cx) / camera.fx) ** 2 + ((vs - camera.cy) / camera.fy) ** 2 + 1.0)
+        points = np.stack([(us - camera.cx) * zs / camera.fx, (vs - camera.cy) * zs / camera.fy, zs], axis=-1)
         plane, _ = _ransac_plane(points, p)
         if plane is None:
             continue
-        surface, table, rms = _table_surface(z, points, plane, p)
-        fraction = float(table.mean())
-        if best is None or fraction > best[3] + 0.02:
-            best = (kind, plane, surface, fraction, table, z, rms)
+        coefficients, fraction = _table_surface(zs, us, vs, points, plane, rows, cols, p)
+        if coefficients is not None and (best is None or fraction > best[3] + 0.02):
+            best = (kind, plane, coefficients, fraction)
     if best is None:
         raise InputError('no table plane found in the depth image (no three points span a plane)')
-    kind, plane, surface, fraction, table, z, rms = best
+    kind, plane, coefficients, fraction = best
+    z = depth.astype(np.float64) if kind == 'z' else range_to_optical_depth(depth, camera).astype(np.float64)
+    v, u = np.mgrid[0:rows, 0:cols].astype(np.float64)
+    loose = max(float(p['ransac_inlier_m']), 0.02)
+    with np.errstate(divide='ignore', invalid='ignore'):
+        surface = 1.0 / (_quadratic_design(u, v, rows, cols) @ coefficients)
+        table = np.abs(surface - z) <= 0.5 * loose
+        rms = float(np.sqrt(np.nanmean((surface - z)[table] ** 2))) if table.any() else float('nan')
     threshold = float(p['plane_threshold_m'])
     region = _table_region(table)
     with np.errstate(invalid='ignore'):
@@ -518,7 +530,7 @@ def _plane_foreground(depth, intrinsics, p, color=None):
     else:
         reference = None
     info = {'depth_kind': kind, 'table_fraction': fraction, 'table_rms_m': rms, 'rise': rise,
-            'table_color': reference}
+            'table_color': reference, 'optical_depth': z, 'camera': camera}
     return foreground, plane, info
 
 
@@ -565,6 +577,7 @@ def _windows(labels: np.ndarray, margin: int) -> list:
     return out
 
 
+FIT_STEP = 3      # the table hypotheses are fitted on every 3rd pixel in both directions (plenty for 6 numbers)
 SMOOTH_STEP = 4   # smooth fields (table level, table colour) are computed on a grid 4x coarser, then upsampled
 
 
@@ -581,6 +594,28 @@ def _normalised_blur(values: np.ndarray, weight: np.ndarray, sigma_px: float) ->
         average = np.where(norm > 1e-3, total / norm, 0.0).astype(np.float32)
     return (cv2.resize(average, (cols, rows), interpolation=cv2.INTER_LINEAR),
             cv2.resize(norm.astype(np.float32), (cols, rows), interpolation=cv2.INTER_LINEAR))
+
+
+def _drop_oversized(labels: np.ndarray, z: np.ndarray, camera, max_size_m: float) -> np.ndarray:
+    """Remove regions whose 3-D extent (2nd to 98th percentile along their main axis) exceeds max_size_m."""
+    keep = labels.copy()
+    for label, window in enumerate(_windows(labels, 0), start=1):
+        if window is None:
+            continue
+        ys, xs = np.nonzero(labels[window] == label)
+        ys, xs = ys + window[0].start, xs + window[1].start
+        depth = z[ys, xs]
+        good = np.isfinite(depth)
+        if good.sum() < 3:
+            continue
+        points = np.column_stack([(xs[good] - camera.cx) * depth[good] / camera.fx,
+                                  (ys[good] - camera.cy) * depth[good] / camera.fy, depth[good]])
+        centred = points - points.mean(axis=0)
+        axis = np.linalg.eigh(centred.T @ centred)[1][:, -1]
+        low, high = np.percentile(centred @ axis, [2.0, 98.0])
+        if high - low > max_size_m:
+            keep[labels == label] = 0
+    return relabel_by_area(keep)
 
 
 def _local_table_level(rise: np.ndarray, table: np.ndarray, sigma_px: float = 15.0) -> np.ndarray:
@@ -605,18 +640,13 @@ def _quadratic_design(u: np.ndarray, v: np.ndarray, rows: int, cols: int) -> np.
     return np.stack([np.ones_like(x), x, y, x * x, x * y, y * y], axis=-1)
 
 
-def _table_surface(z, points, plane, p):
-    """Refine the RANSAC plane into the table's depth surface: 1 / depth = quadratic(u, v), robustly.
-
-    Fitted on every 3rd pixel in both directions (plenty for six coefficients), evaluated on the full grid."""
-    rows, cols = z.shape
+def _table_surface(zs, us, vs, points, plane, rows: int, cols: int, p):
+    """Refine the RANSAC plane into the table's depth surface, 1 / depth = quadratic(u, v), on the fitting grid:
+    (coefficients or None, fraction of grid pixels on the surface)."""
     loose = max(float(p['ransac_inlier_m']), 0.02)   # real Kinect tables deviate from one plane by cm
-    step = 3
-    zs = z[::step, ::step]
-    vs, us = np.mgrid[0:rows:step, 0:cols:step].astype(np.float64)
     design = _quadratic_design(us, vs, rows, cols)
     with np.errstate(invalid='ignore'):
-        table = np.abs(points[::step, ::step] @ plane[:3] + plane[3]) <= loose
+        table = np.abs(points @ plane[:3] + plane[3]) <= loose
     coefficients = None
     for tolerance in (loose, loose, 0.75 * loose, 0.6 * loose, 0.5 * loose):
         fit = table & np.isfinite(zs)
@@ -626,14 +656,7 @@ def _table_surface(z, points, plane, p):
         coefficients = np.linalg.solve(a.T @ a + 1e-9 * np.eye(6), a.T @ (1.0 / zs[fit]))   # normal equations
         with np.errstate(divide='ignore', invalid='ignore'):
             table = np.abs(1.0 / (design @ coefficients) - zs) <= tolerance
-    if coefficients is None:
-        return np.full(z.shape, np.nan), np.zeros(z.shape, bool), float('nan')
-    v, u = np.mgrid[0:rows, 0:cols].astype(np.float64)
-    with np.errstate(divide='ignore', invalid='ignore'):
-        surface = 1.0 / (_quadratic_design(u, v, rows, cols) @ coefficients)
-        table = np.abs(surface - z) <= 0.5 * loose
-        rms = float(np.sqrt(np.nanmean((surface - z)[table] ** 2))) if table.any() else float('nan')
-    return surface, table, rms
+    return coefficients, float(table.mean())
 
 
 def _points(z, camera) -> np.ndarray:
