@@ -22,7 +22,7 @@ pytest.importorskip('rclpy')
 pytestmark = pytest.mark.ros
 
 import rclpy  # noqa: E402
-from geometry_msgs.msg import PolygonStamped, PoseStamped  # noqa: E402
+from geometry_msgs.msg import PolygonStamped  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from sensor_msgs.msg import CameraInfo, Image  # noqa: E402

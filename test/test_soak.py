@@ -104,7 +104,8 @@ def soak(seconds: float, source: str, log_dir: Path, background: bool = False, p
     successes = [c for c in calls if c['success']]
     timings = [c['timing_ms'] for c in successes]
     return {
-        'seconds': seconds, 'source': source, 'call_timeout_s': call_timeout, 'ros_args': ros_args or [], 'background_captured': background, 'processes': processes,
+        'seconds': seconds, 'source': source, 'call_timeout_s': call_timeout, 'ros_args': ros_args or [],
+        'background_captured': background, 'processes': processes,
         'calls': len(calls), 'answered': sum(1 for c in calls if not c.get('dropped')),
         'dropped': sum(1 for c in calls if c.get('dropped')), 'successes': len(successes),
         'refusal_reasons': reasons, 'suite_alive_at_end': alive, 'exit_code_after_sigint': exit_code,
