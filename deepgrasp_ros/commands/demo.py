@@ -11,8 +11,10 @@ with this gripper setting (the paper's "not graspable even when given a hand-cho
 as skipped. The paper's Baxter missed poses by up to 2 cm; the fake Baxter gets a random lateral arm error of up to
 `--arm-error` (default 2 cm; the PR2 0.5 cm, "precise to within 0.5 cm"), which its visual servoing must remove.
 
-The pipeline runs in-process, calling the same core functions as the nodes (segmentation, detector, grasp pose,
-grasp sequence) and the fake robot's physics class; `deepgrasp run` is the node graph for live use.
+By default the pipeline runs in-process, calling the same core functions as the nodes (segmentation, detector,
+grasp pose, grasp sequence) and the fake robot's physics class, with physics as fast as the CPU allows. With
+`--graph` the learned grasps go through the ROS 2 node suite instead (fake camera -> segmentation -> detection ->
+grasp pose -> executor -> fake robot over loopback DDS, physics in real time), the node classes `deepgrasp run` uses.
 """
 from __future__ import annotations
 
@@ -51,6 +53,11 @@ def register(subparsers) -> None:
     parser.add_argument('--no-baseline', action='store_true', help='skip the control baseline')
     parser.add_argument('--max-scene-attempts', type=int, default=None,
                         help='give up after this many scenes (default 4 x trials)')
+    parser.add_argument('--graph', action='store_true',
+                        help='run the learned grasps through the ROS 2 node graph (fake camera -> segmentation -> '
+                             'detection -> grasp pose -> executor -> fake robot, loopback DDS, real-time physics) '
+                             'instead of calling the same core functions in-process; the control baseline still '
+                             'runs in-process on the same scene')
     parser.add_argument('--json', metavar='PATH', help='write the results as JSON to PATH')
     parser.set_defaults(func=run)
 
@@ -173,13 +180,16 @@ class DemoRunner:
         return False
 
     def new_scene(self):
-        """(frame, background, object mask, segmentation method) of a fresh scene, or None if unusable."""
-        from deepgrasp_ros.core.segmentation import segment_objects
+        """(frame, background, object mask) of a fresh scene, or None if unusable."""
         self.world.new_scene()
         frame = self.world.render()
         if not self.graspable(frame):
             return None
-        background = self.world.render_background()
+        return self.segment(frame, self.world.render_background())
+
+    @staticmethod
+    def segment(frame, background):
+        from deepgrasp_ros.core.segmentation import segment_objects
         segmentation = segment_objects(frame.color, frame.depth, frame.intrinsics, background.color,
                                        background.depth)
         if segmentation.count == 0:
@@ -244,8 +254,15 @@ class DemoRunner:
                                               2)
         return result
 
-    def trial(self, index: int, methods: list[str]) -> TrialRecord | None:
-        scene = self.new_scene()
+    def trial(self, index: int, methods: list[str], graph: 'GraphDemo | None' = None) -> TrialRecord | None:
+        if graph is not None:
+            frame = graph.new_scene()
+            if frame is None:
+                return None
+            scene = self.segment(frame, self.world.render_background()) if 'control' in methods else (frame, None,
+                                                                                                       None)
+        else:
+            scene = self.new_scene()
         if scene is None:
             return None
         frame, background, mask = scene
@@ -257,6 +274,19 @@ class DemoRunner:
         record = TrialRecord(index, int(frame.scene_seed), int(placed.spec.object_id), placed.spec.name,
                              object_family(mesh_extents(placed.spec.object_id) * placed.scale),
                              np.round(arm_error, 4).tolist())
+        if graph is not None:
+            record.attempts['learned'] = graph.learned_attempt(arm_error)
+            if 'control' in methods:
+                with graph.lock:   # in-process, the fake robot's gripper parked out of the way meanwhile
+                    client = self.world.client
+                    client.restoreState(graph.state)
+                    client.removeState(graph.state)
+                    graph.fake_robot.reset_scene()
+                    parked = graph.fake_robot.sim.gripper
+                    parked.set_pose(np.array([0.0, 0.0, 3.0]), np.eye(3))
+                    record.attempts['control'] = self.attempt('control', frame, background, mask, arm_error)
+                    graph.fake_robot.reset_scene()
+            return record
         client = self.world.client
         state = client.saveState()
         try:
@@ -267,6 +297,154 @@ class DemoRunner:
             client.restoreState(state)
             client.removeState(state)
         return record
+
+
+# ---------------------------------------------------------------------------------------------- the node graph
+class GraphDemo:
+    """The learned grasps through the node suite in this process (namespace `deepgrasp`, loopback DDS).
+
+    The fake camera and the fake robot share the runner's SimWorld (the robot grasps what the camera sees); the
+    camera stays where it was mounted for the first scene, so the background captured of the empty table stays
+    valid and the executor gets the sim's exact camera-to-base extrinsic (as `deepgrasp calibrate` would give).
+    pybullet is not thread-safe: the demo holds the world's lock (shared with the two nodes) whenever it uses it.
+    """
+
+    NAMESPACE = 'deepgrasp'
+
+    def __init__(self, runner: 'DemoRunner', model: str, mode: str):
+        import threading
+
+        import rclpy
+        from rclpy.executors import MultiThreadedExecutor
+
+        from deepgrasp_ros.nodes import common
+        from deepgrasp_ros.nodes.fake_robot import world_lock
+        from deepgrasp_ros.nodes.suite import build_suite
+        from deepgrasp_ros.ros_env import apply_loopback_environment
+
+        apply_loopback_environment()
+        self.runner = runner
+        world = runner.world
+        world.new_scene()                      # the first scene fixes the camera pose (it stays mounted there)
+        self.lock = world_lock(world)
+        base_T_camera = runner.base_T_world @ world.world_T_camera
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        robot = runner.profile.name
+        overrides = {
+            'fake_camera': {'start_empty': True},
+            'detection': {'model': str(model), 'mode': mode},
+            # a busy CPU can take seconds from frame to execution and slows the real-time physics: the sim scene
+            # does not move meanwhile, so the demo waits longer than a live robot would
+            'executor': {'base_T_camera': [float(v) for v in base_T_camera.reshape(-1)], 'max_pose_age': 120.0,
+                         'trajectory_timeout': 120.0, 'gripper_timeout': 30.0, 'hand_image_max_age': 15.0},
+        }
+        from deepgrasp_ros.nodes.fake_camera import FakeCameraNode
+        from deepgrasp_ros.nodes.fake_robot import FakeRobotNode
+        kwargs = {'namespace': self.NAMESPACE, 'context': self.context}
+        self.camera = FakeCameraNode(world=world, parameter_overrides=common.parameter_overrides(
+            {'source': 'sim', **overrides['fake_camera']}), **kwargs)
+        self.fake_robot = FakeRobotNode(world=world, parameter_overrides=common.parameter_overrides(
+            {'robot': robot}), **kwargs)
+        self.nodes = [self.camera, self.fake_robot] + build_suite(
+            robot, 'sim', self.NAMESPACE, roles=['segmentation', 'detection', 'grasp_pose', 'executor'],
+            overrides=overrides, context=self.context, log=lambda message: None)
+        self.executor_node = next(n for n in self.nodes if n.get_name() == 'executor')
+        self.segmentation = next(n for n in self.nodes if n.get_name() == 'segmentation')
+        self.client = rclpy.create_node('demo_client', namespace=self.NAMESPACE, context=self.context)
+        self.executor = MultiThreadedExecutor(num_threads=8, context=self.context)
+        for node in self.nodes + [self.client]:
+            self.executor.add_node(node)
+        self.thread = threading.Thread(target=self.executor.spin, daemon=True)
+        self.thread.start()
+        time.sleep(1.0)   # frames flowing before the background is captured
+        ok, message = self.call('segmentation/capture_background', timeout_s=30.0)
+        if not ok:
+            self.close()
+            raise InputError(f'demo --graph: the background capture failed: {message}')
+
+    def call(self, service: str, timeout_s: float = 60.0) -> tuple[bool, str]:
+        from std_srvs.srv import Trigger
+        client = self.client.create_client(Trigger, service)
+        try:
+            if not client.wait_for_service(timeout_sec=20.0):
+                return False, f'service {service} not available'
+            future = client.call_async(Trigger.Request())
+            deadline = time.monotonic() + timeout_s
+            while not future.done() and time.monotonic() < deadline:
+                time.sleep(0.02)
+            if not future.done():
+                return False, f'service {service} did not answer within {timeout_s:.0f} s'
+            return bool(future.result().success), future.result().message
+        finally:
+            self.client.destroy_client(client)
+
+    def new_scene(self):
+        """Objects down (the fake camera's ~/next_scene), or None when the scene has no liftable grasp."""
+        ok, message = self.call('fake_camera/next_scene')   # the camera node takes the world's lock itself
+        if not ok:
+            raise InputError(f'demo --graph: next_scene failed: {message}')
+        with self.lock:
+            frame = self.runner.world.render()
+            if not self.runner.graspable(frame):
+                return None
+            self.fake_robot.reset_scene()
+            self.state = self.runner.world.client.saveState()   # the control baseline starts from here too
+        return frame
+
+    def learned_attempt(self, arm_error) -> Attempt:
+        from deepgrasp_ros.nodes import common
+        result = Attempt('learned')
+        self.fake_robot.sim.position_error = np.asarray(arm_error, dtype=float)
+        # the segmentation node has seen the new scene: a few new frames and masks since it was put down
+        frames, masks = self.camera.published, self.segmentation.masks_published
+        deadline = time.monotonic() + 60.0
+        while time.monotonic() < deadline and not (self.camera.published >= frames + 5
+                                                   and self.segmentation.masks_published >= masks + 2):
+            time.sleep(0.05)
+        start = time.perf_counter()
+        ok, message = self.call('detection/detect_grasp')
+        result.detect_ms = round((time.perf_counter() - start) * 1e3, 1)
+        if not ok:
+            result.stage, result.reason = 'detection', message
+            return result
+        detection = json.loads(message)
+        result.score = float(detection['score'])
+        result.rectangle = detection['rectangle']['corners']
+        stamp = float(detection['stamp'])
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline:   # the executor has the pose of this detection (latched topic)
+            pose = self.executor_node._poses.get('pose')
+            if pose is not None and abs(common.stamp_to_seconds(pose.header.stamp) - stamp) < 1e-6:
+                break
+            time.sleep(0.02)
+        ok, message = self.call('executor/execute_grasp', timeout_s=180.0)
+        summary = json.loads(message) if ok else None
+        executed = self.executor_node.results[-1] if self.executor_node.results else None
+        result.lifted = bool(ok)
+        if executed is not None:
+            result.ik_ok = executed.ik_ok
+            if not ok:
+                result.stage, result.reason = executed.stage, executed.reason
+            closing = self.fake_robot.sim.closing_tool_position
+            if closing is not None and executed.plan is not None and executed.servo is not None:
+                approach = executed.plan.target.rotation[:, 0]
+                offset = closing - executed.plan.final
+                result.servo_error_mm = round(1e3 * float(np.linalg.norm(offset - offset.dot(approach) * approach)),
+                                              2)
+        elif not ok:
+            result.stage, result.reason = 'executor', message
+        if summary is not None:
+            result.stage, result.reason = 'done', 'lifted and held'
+        return result
+
+    def close(self) -> None:
+        import rclpy
+        self.executor.shutdown(timeout_sec=10.0)
+        self.thread.join(timeout=10.0)
+        for node in self.nodes + [self.client]:
+            node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
 
 
 # ---------------------------------------------------------------------------------------------- reporting
@@ -315,27 +493,33 @@ def run(args) -> int:
         raise InputError(f'--trials must be at least 1, got {args.trials}')
     methods = ['learned'] + ([] if args.no_baseline else ['control'])
     runner = DemoRunner(args.robot, args.objects, args.model, args.mode, args.seed, args.arm_error)
+    graph = GraphDemo(runner, args.model, args.mode) if args.graph else None
     max_attempts = args.max_scene_attempts or 4 * args.trials
     records: list[TrialRecord] = []
     skipped = 0
     start = time.perf_counter()
     print(f'deepgrasp demo: {runner.profile.name} ({runner.profile.description}), objects {args.objects}, '
           f'detector {args.mode}, arm error up to {100 * runner.arm_error_m:.1f} cm, '
-          f'servoing {"on" if runner.profile.visual_servoing else "off"}')
-    with tqdm(total=args.trials, unit='trial', leave=False) as bar:
-        for _ in range(max_attempts):
-            if len(records) == args.trials:
-                break
-            record = runner.trial(len(records) + 1, methods)
-            if record is None:
-                skipped += 1
-                continue
-            records.append(record)
-            bar.update(1)
-            lines = [f'trial {record.index:>3}/{args.trials} {record.object_name} ({record.family})']
-            lines += [f'    {m:<7} {record.attempts[m].line()}' for m in methods]
-            tqdm.write('\n'.join(lines))
-    runner.world.close()
+          f'servoing {"on" if runner.profile.visual_servoing else "off"}, '
+          f'{"node graph over loopback DDS" if graph else "in-process pipeline"}')
+    try:
+        with tqdm(total=args.trials, unit='trial', leave=False) as bar:
+            for _ in range(max_attempts):
+                if len(records) == args.trials:
+                    break
+                record = runner.trial(len(records) + 1, methods, graph)
+                if record is None:
+                    skipped += 1
+                    continue
+                records.append(record)
+                bar.update(1)
+                lines = [f'trial {record.index:>3}/{args.trials} {record.object_name} ({record.family})']
+                lines += [f'    {m:<7} {record.attempts[m].line()}' for m in methods]
+                tqdm.write('\n'.join(lines))
+    finally:
+        if graph is not None:
+            graph.close()
+        runner.world.close()
     if not records:
         raise InputError(f'no usable scene in {max_attempts} attempts (no object the gripper could lift)')
     totals = {m: summarise(records, m) for m in methods}
@@ -351,7 +535,7 @@ def run(args) -> int:
         learned = totals['learned']
         payload = {
             'robot': runner.profile.name, 'objects': args.objects, 'model': str(args.model), 'mode': args.mode,
-            'seed': args.seed, 'arm_error_max_m': runner.arm_error_m,
+            'seed': args.seed, 'arm_error_max_m': runner.arm_error_m, 'pipeline': 'graph' if graph else 'in-process',
             'visual_servoing': runner.profile.visual_servoing,
             'trials': learned['trials'], 'successes': learned['successes'], 'success_rate': learned['success_rate'],
             'learned': learned, 'baseline': totals.get('control'), 'per_family': table,

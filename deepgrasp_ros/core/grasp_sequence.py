@@ -233,7 +233,7 @@ class GraspSequence:
         if profile.visual_servoing and arm.hand_image() is not None:
             servo_result, correction = self._servo(plan, arm)
             events.append(f'servo:{servo_result.reason.split(":")[0]}')
-            if servo_result.reason.startswith(('object_lost', 'move_failed')):
+            if servo_result.reason.startswith(('object_lost', 'move_failed', 'no_image')):
                 return fail('servo', servo_result.reason, servo_result)
 
         try:

@@ -16,7 +16,7 @@ centre the object. Here:
   camera's x and y (both perpendicular to the approach), repeated until the error is under tolerance.
 
 It stops with a reason: 'centred', 'object_lost' (too few object pixels: the object left the view),
-'max_iterations', or 'move_failed' (the arm could not make the correction).
+'max_iterations', 'move_failed' (the arm could not make the correction) or 'no_image' (the camera went quiet).
 
 Hand camera frame: optical z = the approach, x = the closing direction, y = the plate direction (right-handed),
 `back_offset_m` behind the tool frame origin on the approach axis and `side_offset_m` beside it along the plate
@@ -220,7 +220,11 @@ def servo(capture: Callable[[], np.ndarray], move: Callable[[np.ndarray], bool],
     corrections = []
     error_px = float('nan')
     for iteration in range(settings.max_iterations + 1):
-        seen = observe(capture(), object_rgb, table_rgb, settings)
+        image = capture()
+        if image is None:
+            return ServoResult(False, 'no_image: no current hand camera image', iteration, error_px, float('nan'),
+                               corrections)
+        seen = observe(image, object_rgb, table_rgb, settings)
         if not seen.visible:
             return ServoResult(False, f'object_lost: only {seen.pixels} object pixels in the hand camera '
                                f'(the object left the view)', iteration, error_px, float('nan'), corrections)

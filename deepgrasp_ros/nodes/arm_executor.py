@@ -46,7 +46,7 @@ PARAMETERS = {
     'trajectory_timeout': 'extra seconds to wait for the arm beyond a trajectory\'s duration',
     'goal_tolerance': 'radians: the arm has reached a trajectory\'s end when every joint is this close',
     'gripper_timeout': 'seconds to wait for the gripper to stop moving',
-    'hand_image_max_age': 'seconds: older hand camera images are not used for servoing',
+    'hand_image_max_age': 'seconds: older hand camera images are not used for servoing (and how long to wait for one)',
 }
 DEFAULTS = {
     'robot': 'baxter_wide', 'base_T_camera': [0.0], 'table_height': '', 'max_pose_age': 5.0,
@@ -110,6 +110,7 @@ class RosArm:
     def __init__(self, node: 'ArmExecutorNode'):
         self.node = node
         self._goal = None
+        self._settled_s = float('-inf')
 
     def joint_positions(self) -> np.ndarray:
         """The measured arm joints; the last commanded goal instead when the arm is within tolerance of it (so
@@ -133,6 +134,7 @@ class RosArm:
             q = node.arm_state()
             if time.monotonic() - start >= trajectory.duration and q is not None and \
                     np.abs(q - self._goal).max() < node.settings['goal_tolerance']:
+                self._settled_s = node.now_s()
                 return True
             time.sleep(0.01)
         return False
@@ -159,7 +161,15 @@ class RosArm:
         return node.gripper_state() is not None
 
     def hand_image(self):
-        return self.node.hand_image()
+        """A hand camera image taken after the last motion ended (servoing on an older one would act on where the
+        arm was), or None if none arrives within hand_image_max_age."""
+        node = self.node
+        deadline = time.monotonic() + node.settings['hand_image_max_age']
+        while True:
+            image = node.hand_image(not_before_s=self._settled_s)
+            if image is not None or time.monotonic() > deadline:
+                return image
+            time.sleep(0.01)
 
     def wait(self, seconds: float) -> None:
         time.sleep(seconds)
@@ -225,8 +235,10 @@ class ArmExecutorNode(Node):
         for name, topic in (('pose', 'grasp/pose'), ('pre_grasp_pose', 'grasp/pre_grasp_pose')):
             self.create_subscription(PoseStamped, topic, self._store_pose(name), common.RESULT_QOS,
                                      callback_group=sensors)
+        # the frame a detection ran on is pinned when it starts (grasp/detecting), so that its mask and colour are
+        # still there when the pose arrives after a slow detection
         self.camera = common.CameraInputs(self, ('color', 'depth', 'info', 'mask'), queue_size=30,
-                                          callback_group=sensors)
+                                          callback_group=sensors, pin_topics=(common.DETECTING_TOPIC,))
         self.service = self.create_service(Trigger, '~/execute_grasp', self._on_execute,
                                            callback_group=MutuallyExclusiveCallbackGroup())
         self.arm = RosArm(self)
@@ -260,10 +272,17 @@ class ArmExecutorNode(Node):
         with self._lock:
             return self._joint_positions.get(self.profile.gripper_joint)
 
-    def hand_image(self):
+    def now_s(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def hand_image(self, not_before_s: float = float('-inf')):
+        """The newest hand camera image (RGB) if it is recent and stamped at or after not_before_s, else None."""
         with self._lock:
-            msg, received = self._hand, self._hand_received
-        if msg is None or time.monotonic() - received > self.settings['hand_image_max_age']:
+            msg = self._hand
+        if msg is None:
+            return None
+        stamp = common.stamp_to_seconds(msg.header.stamp)
+        if stamp < not_before_s or self.now_s() - stamp > self.settings['hand_image_max_age']:
             return None
         try:
             return common.image_to_color(msg, 'hand camera (hand_camera/image_raw)')
@@ -296,8 +315,10 @@ class ArmExecutorNode(Node):
         try:
             frame = common.decode_frame(self.camera.messages_at(common.stamp_to_seconds(pose.header.stamp)),
                                         min_valid_depth=0.0, topics=self.camera.topics)
-        except InputError:
-            return  # servoing falls back to centring the object in the hand image
+        except InputError as error:
+            self.get_logger().warning(f'no camera frame for the grasp pose\'s stamp ({error}): servoing will centre '
+                                      'the object in the hand image instead of matching its predicted silhouette')
+            return
         if frame.labels is None or frame.color is None:
             return
         u, v = project(common.pose_to_arrays(pose)[0], frame.intrinsics)
@@ -305,6 +326,8 @@ class ArmExecutorNode(Node):
         col = int(np.clip(round(u), 0, frame.labels.shape[1] - 1))
         label = int(frame.labels[row, col])
         if label == 0:
+            label = 1   # the grasp point is beside the object: the detector searched the largest one (label 1)
+        if not np.any(frame.labels == label):
             return
         mask = (frame.labels == label) & np.isfinite(frame.depth)
         rows, cols = np.nonzero(mask)
@@ -315,8 +338,7 @@ class ArmExecutorNode(Node):
     def _on_execute(self, request, response):
         try:
             target = self.grasp_target()
-            now = self.get_clock().now().nanoseconds * 1e-9
-            result = self.sequence.run(target, self.arm, now_s=now)
+            result = self.sequence.run(target, self.arm, now_s=self.now_s())
             self.results.append(result)
             response.success = bool(result.success)
             summary = result.as_dict()

@@ -63,8 +63,6 @@ class FakeRobotNode(Node):
         super().__init__(node_name, **kwargs)
         from deepgrasp_ros.core.kinematics import home_configuration, load_robot
         from deepgrasp_ros.core.robot_profiles import load_robot_profile
-        from deepgrasp_ros.sim.robot_sim import RobotSim, base_pose_for_world
-
         defaults = dict(DEFAULTS)
         try:  # a block in config/nodes.yaml overrides the code defaults
             defaults.update(common.node_config_defaults('fake_robot'))
@@ -86,9 +84,7 @@ class FakeRobotNode(Node):
         self.world = world
         self.lock = world_lock(world)
         with self.lock:
-            self.sim = RobotSim(world, self.robot, self.profile, base_pose_for_world(self.robot),
-                                home_configuration(self.robot), position_error_m=error,
-                                plate_length_m=s['plate_length'])
+            self._build_sim(home_configuration(self.robot))
         self.trajectories_received = 0
         self.rejected = 0
         self._last_tick = time.monotonic()
@@ -108,21 +104,34 @@ class FakeRobotNode(Node):
                                                 callback_group=physics)
         self.get_logger().info(f'ready: fake {self.profile.name} arm, joint_states at {s["rate"]:.0f} Hz')
 
+    def _build_sim(self, q) -> None:
+        from deepgrasp_ros.sim.robot_sim import RobotSim, base_pose_for_world
+        s = self.settings
+        self.sim = RobotSim(self.world, self.robot, self.profile, base_pose_for_world(self.robot), q,
+                            position_error_m=[float(v) for v in s['position_error']], plate_length_m=s['plate_length'])
+        self._objects = self.world.objects
+
+    def _follow_world(self) -> None:
+        """A new scene resets the pybullet world (our gripper body goes with it): rebuild the arm where it was."""
+        if self.world.objects is not self._objects:
+            error = self.sim.position_error
+            self._build_sim(self.sim.joint_positions())
+            self.sim.position_error = error
+
     def reset_scene(self) -> None:
         """After the world got new objects: the arm back home, the gripper open, object heights remembered."""
         from deepgrasp_ros.core.kinematics import home_configuration
         with self.lock:
-            self.sim.q = home_configuration(self.robot)
-            self.sim._active = None
-            self.sim.set_gripper(self.profile.open_width_m)
-            self.sim.place_gripper()
-            self.sim.remember_objects()
+            error = self.sim.position_error
+            self._build_sim(home_configuration(self.robot))
+            self.sim.position_error = error
 
     # ---------------------------------------------------------------- commands
     def _on_arm(self, msg: JointTrajectory) -> None:
         try:
             trajectory = msg_to_trajectory(msg, self.robot.joint_names)
             with self.lock:
+                self._follow_world()
                 self.sim.command(trajectory)
             self.trajectories_received += 1
         except InputError as error:
@@ -140,6 +149,7 @@ class FakeRobotNode(Node):
             self.rejected += 1
             return
         with self.lock:
+            self._follow_world()
             self.sim.set_gripper(width)
 
     # ---------------------------------------------------------------- outputs
@@ -152,6 +162,7 @@ class FakeRobotNode(Node):
         self._owed_s -= steps / PHYSICS_HZ
         try:
             with self.lock:
+                self._follow_world()
                 self.sim.advance(steps / PHYSICS_HZ)
                 q = self.sim.joint_positions()
                 width = self.sim.gripper_width()
@@ -167,8 +178,10 @@ class FakeRobotNode(Node):
     def _publish_hand_image(self) -> None:
         try:
             with self.lock:
+                self._follow_world()
+                # stamped with the time of the arm pose it shows (the sim does not move while it renders)
+                header = common.make_header(self.settings['hand_frame_id'], self.get_clock().now().to_msg())
                 image = self.sim.hand_image()
-            header = common.make_header(self.settings['hand_frame_id'], self.get_clock().now().to_msg())
             self.hand_publisher.publish(common.color_to_image(image, header))
         except Exception:
             self._log_once(self.get_logger().error, f'hand camera render failed: {traceback.format_exc()}')
