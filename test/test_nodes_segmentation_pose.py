@@ -1,4 +1,6 @@
 """Segmentation and grasp-pose nodes over real DDS: outputs carry the frame's stamp, bad input publishes nothing."""
+import json
+
 import numpy as np
 import pytest
 
@@ -7,6 +9,7 @@ pytestmark = pytest.mark.ros
 
 from geometry_msgs.msg import PolygonStamped, PoseStamped  # noqa: E402
 from sensor_msgs.msg import Image  # noqa: E402
+from std_msgs.msg import String  # noqa: E402
 
 from deepgrasp_ros.core.rectangles import rectangle_corners  # noqa: E402
 from deepgrasp_ros.nodes import common  # noqa: E402
@@ -126,3 +129,39 @@ def test_grasp_pose_uses_the_depth_of_the_rectangle_stamp(graph):
     assert abs(position[2] - 0.76) < 0.03, 'the grasp point lies on the box top'
     np.testing.assert_allclose(rotation[:, 0], [0, 0, 1], atol=0.1)  # approach: into the table, along +z
     np.testing.assert_allclose(position - pre_position, 0.10 * rotation[:, 0], atol=1e-3)
+
+
+def test_detection_uses_the_segmentation_mask_and_says_why_there_is_none(graph):
+    start, probe = graph
+    segmentation = start('deepgrasp_ros.nodes.segmentation', {'rate': 5.0})
+    detection = start('deepgrasp_ros.nodes.detection', {'mode': 'chance', 'max_frame_age': 2.0})
+    status = probe.listen(f'/{NAMESPACE}/objects/status', String)
+    assert probe.wait_for_subscribers(60.0), segmentation.log() + detection.log()
+    detect = f'/{NAMESPACE}/detection/detect_grasp'
+
+    # frames the segmentation cannot use: no mask, and the service passes on the segmentation's reason
+    end = probe.now() + 1.5
+    while probe.now() < end:
+        color, depth, info = frame_messages(probe.now())
+        color.encoding = 'yuv422'
+        probe.publish_frame(color, depth, info)
+        probe.spin(1 / 15)
+    assert probe.spin_until(lambda: status, 10.0), segmentation.log()
+    response = probe.call(detect, timeout=60.0, wait_for_service=60.0)
+    assert not response.success
+    assert 'no object mask' in response.message and 'the segmentation node says' in response.message
+    assert "'yuv422' is not supported" in response.message
+
+    # good frames: the mask of the segmentation node is used, and the grasp lies on the box
+    stream(probe, 2.0)
+    assert probe.spin_until(lambda: status and status[-1][1].data.startswith('ok: plane'), 20.0), segmentation.log()
+    response = None
+    for _ in range(10):
+        stream(probe, 0.5)
+        response = probe.call(detect, timeout=60.0)
+        if response.success:
+            break
+    assert response.success, response.message + detection.log()
+    x, y = json.loads(response.message)['rectangle']['center']
+    assert 250 < x < 390 and 170 < y < 310
+    assert segmentation.alive() and detection.alive()

@@ -20,7 +20,7 @@ from geometry_msgs.msg import PolygonStamped
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.node import Node
 from sensor_msgs.msg import Image
-from std_msgs.msg import Header
+from std_msgs.msg import Header, String
 from std_srvs.srv import Trigger
 
 from deepgrasp_ros.errors import InputError
@@ -73,11 +73,18 @@ class DetectionNode(Node):
         self.rectangle_pub = self.create_publisher(PolygonStamped, 'grasp/rectangle', common.RESULT_QOS)
         self.debug_pub = self.create_publisher(Image, '~/debug_image', common.DEBUG_QOS)
         self.detecting_pub = self.create_publisher(Header, common.DETECTING_TOPIC, 10)
+        self.segmentation_status = ''
+        if s['use_mask_topic']:
+            self.status_sub = self.create_subscription(String, common.SEGMENTATION_STATUS_TOPIC, self._on_status,
+                                                       common.RESULT_QOS, callback_group=ReentrantCallbackGroup())
         self.service = self.create_service(Trigger, '~/detect_grasp', self._on_detect,
                                            callback_group=MutuallyExclusiveCallbackGroup())
         self.calls = 0
         self.successes = 0
         self.get_logger().info(f'ready: {self.service.srv_name} on {", ".join(self.inputs.topics.values())}')
+
+    def _on_status(self, msg: String) -> None:
+        self.segmentation_status = msg.data
 
     # ------------------------------------------------------------------ service
 
@@ -110,7 +117,13 @@ class DetectionNode(Node):
         # the camera must be live; the frame used may be older by the segmentation's lag (its mask comes later)
         self.inputs.newest_messages(required=('depth',), max_age_s=s['max_frame_age'])
         lag = s['max_mask_lag'] if s['use_mask_topic'] else 0.0
-        frame = self.inputs.newest(max_age_s=s['max_frame_age'] + lag, min_valid_depth=s['min_valid_depth'])
+        try:
+            frame = self.inputs.newest(max_age_s=s['max_frame_age'] + lag, min_valid_depth=s['min_valid_depth'])
+        except InputError as error:
+            status = self.segmentation_status
+            if s['use_mask_topic'] and status and not status.startswith('ok'):
+                raise InputError(f'{error}; the segmentation node says: {status}') from None
+            raise
         self.detecting_pub.publish(frame.header)  # the grasp-pose node keeps this frame's depth for the rectangle
         frame_age_ms = 1000.0 * (self.get_clock().now().nanoseconds * 1e-9 - frame.stamp_s)
         decoded = time.perf_counter()

@@ -13,7 +13,7 @@ import traceback
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.node import Node
 from sensor_msgs.msg import Image
-from std_msgs.msg import Header
+from std_msgs.msg import Header, String
 from std_srvs.srv import Trigger
 
 from deepgrasp_ros.errors import InputError
@@ -43,6 +43,8 @@ class SegmentationNode(Node):
                                           queue_size=s['queue_size'], callback_group=ReentrantCallbackGroup())
         self.mask_pub = self.create_publisher(Image, common.MASK_TOPIC, common.RESULT_QOS)
         self.segmenting_pub = self.create_publisher(Header, common.SEGMENTING_TOPIC, 10)
+        self.status_pub = self.create_publisher(String, common.SEGMENTATION_STATUS_TOPIC, common.RESULT_QOS)
+        self.status = ''
         # one segmentation at a time; the capture service has its own group so that it never waits for a plane fit
         # (hundreds of ms on a busy CPU) and captures the frames that were newest when it was called
         self.timer = self.create_timer(1.0 / s['rate'], self._on_timer, callback_group=MutuallyExclusiveCallbackGroup())
@@ -57,8 +59,12 @@ class SegmentationNode(Node):
 
     def _on_timer(self) -> None:
         try:
-            self.segment_newest()
+            if self.segment_newest():
+                self._set_status(f'ok: {self.last_method} segmentation')
         except InputError as error:
+            if common.shutting_down(self):
+                return
+            self._set_status(str(error))
             self._log_once(self.get_logger().warning, f'no mask: {error}')
         except Exception:  # keep running on a bug; the trace goes to the log once in a while
             if common.shutting_down(self):
@@ -88,6 +94,11 @@ class SegmentationNode(Node):
         self.masks_published += 1
         self.last_method = result.method
         return True
+
+    def _set_status(self, status: str) -> None:
+        if status != self.status:  # latched: published on change only
+            self.status = status
+            self.status_pub.publish(String(data=status))
 
     def _on_capture(self, request, response):
         try:
