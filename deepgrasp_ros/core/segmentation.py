@@ -659,13 +659,6 @@ def _table_surface(zs, us, vs, points, plane, rows: int, cols: int, p):
     return coefficients, float(table.mean())
 
 
-def _points(z, camera) -> np.ndarray:
-    rows, cols = z.shape
-    v, u = np.mgrid[0:rows, 0:cols].astype(np.float64)
-    z = z.astype(np.float64)
-    return np.stack([(u - camera.cx) * z / camera.fx, (v - camera.cy) * z / camera.fy, z], axis=-1)
-
-
 def _ransac_plane(points, p):
     """Best plane by RANSAC over a random sample, refined by least squares on all its inliers."""
     flat = points.reshape(-1, 3)
