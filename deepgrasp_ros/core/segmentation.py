@@ -663,6 +663,8 @@ def _ransac_plane(points, p):
     """Best plane by RANSAC over a random sample, refined by least squares on all its inliers."""
     flat = points.reshape(-1, 3)
     flat = flat[np.all(np.isfinite(flat), axis=1)]
+    if flat.shape[0] < 3:
+        return None, 0.0
     rng = np.random.default_rng(int(p['seed']))
     sample = flat[rng.choice(flat.shape[0], size=min(int(p['ransac_sample']), flat.shape[0]), replace=False)]
     threshold = float(p['ransac_inlier_m'])
