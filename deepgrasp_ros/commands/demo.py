@@ -327,7 +327,8 @@ class GraphDemo:
         world = runner.world
         world.new_scene()                      # the first scene fixes the camera pose (it stays mounted there)
         self.lock = world_lock(world)
-        base_T_camera = runner.base_T_world @ world.world_T_camera
+        from deepgrasp_ros.sim.robot_sim import sim_base_T_camera
+        base_T_camera = sim_base_T_camera(runner.robot, world.world_T_camera)
         self.context = rclpy.Context()
         rclpy.init(context=self.context)
         robot = runner.profile.name

@@ -32,6 +32,12 @@ def base_pose_for_world(robot, table_height_world: float = 0.0) -> np.ndarray:
     return world_T_base
 
 
+def sim_base_T_camera(robot, world_T_camera: np.ndarray) -> np.ndarray:
+    """The exact camera-to-base extrinsic of a sim camera for the robot placed by base_pose_for_world (what
+    `deepgrasp calibrate` would find): give it to the executor (`base_T_camera`) when it grasps in the sim."""
+    return np.linalg.inv(base_pose_for_world(robot)) @ np.asarray(world_T_camera, dtype=float)
+
+
 class RobotSim:
     """Fake arm + physical gripper in a SimWorld (see module docstring)."""
 
