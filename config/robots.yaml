@@ -44,6 +44,7 @@ baxter_wide: &baxter_profile
     setting: baxter_wide              # deepgrasp_ros.sim gripper setting of the same name
     open_width_m: 0.08
     closed_width_m: 0.04
+    finger_width_m: 0.02              # width of the finger pads along the plate direction (the fake robot's fingers)
     joint_name: left_gripper          # single gripper "joint": the finger opening in metres
   detection_profile: baxter_wide
   visual_servoing: true               # the paper servoed Baxter (compliant arm, errors up to 2 cm), not the PR2
@@ -93,6 +94,7 @@ baxter_thin:
     setting: baxter_thin
     open_width_m: 0.04
     closed_width_m: 0.0
+    finger_width_m: 0.02
     joint_name: left_gripper
   detection_profile: baxter_thin
 
@@ -103,6 +105,7 @@ pr2:
     setting: pr2
     open_width_m: 0.08
     closed_width_m: 0.0
+    finger_width_m: 0.025
     joint_name: l_gripper_joint       # PR2's gripper gap joint, metres
   detection_profile: pr2
   visual_servoing: false              # the paper did not servo the PR2 (positioning precise to 0.5 cm)

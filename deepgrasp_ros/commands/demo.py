@@ -236,8 +236,7 @@ class DemoRunner:
         target = GraspTarget(base_pose.position, base_pose.rotation, object_points=points,
                              object_rgb=frame.color[mask].mean(axis=0))
         sim = RobotSim(self.world, self.robot, self.profile, self.world_T_base, self.home,
-                       position_error_m=arm_error, plate_length_m=float(np.clip(pose.height_m, 0.01, 0.04))
-                       if math.isfinite(pose.height_m) else 0.02)
+                       position_error_m=arm_error, plate_length_m=self.profile.finger_width_m)
         try:
             outcome = self.sequence.run(target, sim)
         finally:

@@ -64,6 +64,7 @@ class RobotProfile:
     open_width_m: float
     closed_width_m: float
     gripper_joint: str
+    finger_width_m: float
     detection_profile: str
     visual_servoing: bool
     hand_camera: HandCamera
@@ -105,6 +106,7 @@ def load_robot_profile(name: str, config: dict | None = None) -> RobotProfile:
             open_width_m=float(gripper['open_width_m']),
             closed_width_m=float(gripper['closed_width_m']),
             gripper_joint=str(gripper['joint_name']),
+            finger_width_m=float(gripper.get('finger_width_m', 0.02)),
             detection_profile=str(entry['detection_profile']),
             visual_servoing=bool(entry.get('visual_servoing', False)),
             hand_camera=HandCamera(**(entry.get('hand_camera') or {})),

@@ -31,7 +31,7 @@ PARAMETERS = {
     'rate': 'joint_states publishing rate (Hz); physics advances in real time between messages',
     'hand_camera_rate': 'hand camera images per second (0 = none)',
     'position_error': 'constant tool position error in metres (x, y, z, world frame), like a compliant arm',
-    'plate_length': 'finger plate length of the simulated gripper (m)',
+    'plate_length': 'finger pad width of the simulated gripper along the plate direction (m); 0 = the profile\'s',
     'hand_frame_id': 'frame id of the hand camera images',
     'sim.seed': 'seed of the node\'s own simulated world (when the suite does not share one)',
     'sim.objects': 'object set of the node\'s own world: train | test | all',
@@ -39,7 +39,7 @@ PARAMETERS = {
 }
 DEFAULTS = {
     'robot': 'baxter_wide', 'rate': 100.0, 'hand_camera_rate': 10.0, 'position_error': [0.0, 0.0, 0.0],
-    'plate_length': 0.02, 'hand_frame_id': 'hand_camera_optical_frame', 'sim.seed': 0, 'sim.objects': 'train',
+    'plate_length': 0.0, 'hand_frame_id': 'hand_camera_optical_frame', 'sim.seed': 0, 'sim.objects': 'train',
     'sim.n_objects': 1,
 }
 
@@ -108,7 +108,8 @@ class FakeRobotNode(Node):
         from deepgrasp_ros.sim.robot_sim import RobotSim, base_pose_for_world
         s = self.settings
         self.sim = RobotSim(self.world, self.robot, self.profile, base_pose_for_world(self.robot), q,
-                            position_error_m=[float(v) for v in s['position_error']], plate_length_m=s['plate_length'])
+                            position_error_m=[float(v) for v in s['position_error']],
+                            plate_length_m=s['plate_length'] or self.profile.finger_width_m)
         self._objects = self.world.objects
 
     def _follow_world(self) -> None:

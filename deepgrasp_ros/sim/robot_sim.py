@@ -42,7 +42,7 @@ class RobotSim:
     """Fake arm + physical gripper in a SimWorld (see module docstring)."""
 
     def __init__(self, world, robot, profile, world_T_base: np.ndarray, q_home=None,
-                 position_error_m=(0.0, 0.0, 0.0), plate_length_m: float = 0.02):
+                 position_error_m=(0.0, 0.0, 0.0), plate_length_m: float | None = None):
         self.world = world
         self.robot = robot
         self.profile = profile
@@ -50,7 +50,9 @@ class RobotSim:
         self.base_T_world = np.linalg.inv(self.world_T_base)
         self.q = robot.mid_range.copy() if q_home is None else robot.clip(robot.check_q(q_home))
         self.position_error = np.asarray(position_error_m, dtype=float).reshape(3)
-        self.gripper = world.gripper(profile.gripper_setting, plate_length_m=plate_length_m)
+        # the fingers are hardware: their pad width is the profile's, whatever rectangle was detected
+        self.gripper = world.gripper(profile.gripper_setting,
+                                     plate_length_m=profile.finger_width_m if plate_length_m is None else plate_length_m)
         self.time_s = 0.0
         self.commanded_width = profile.open_width_m
         self._initial_heights = {}
