@@ -46,6 +46,7 @@
     min_valid_depth: 0.01        # fraction of valid depth pixels below which a frame is refused
     torch_threads: 0             # CPU threads for the networks; 0 = torch's default (1 helps on a busy machine)
     pre_grasp_distance: 0.10     # metres back along the approach for the pre-grasp pose (the paper's 10 cm)
+    base_T_camera: [0.0]         # camera-to-base, 16 numbers row-major; [0.0] = robots.yaml's (deepgrasp calibrate)
 
 /**/grasp_pose:
   ros__parameters:
@@ -53,5 +54,6 @@
     base_frame: ''               # frame id of the base-frame poses; '' = the robot model's base frame
     publish_base_frame: true     # also publish grasp/base/pose and grasp/base/pre_grasp_pose in the base frame
     pre_grasp_distance: 0.10     # metres back along the approach for the pre-grasp pose (the paper's 10 cm)
+    base_T_camera: [0.0]         # camera-to-base, 16 numbers row-major; [0.0] = robots.yaml's (deepgrasp calibrate)
     slop: 0.02                   # seconds within which the rectangle's stamp matches a depth / camera info stamp
     queue_size: 60               # newest depth / camera info messages kept (2 s at 30 Hz; frames being segmented are pinned)

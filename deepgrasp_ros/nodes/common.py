@@ -593,11 +593,21 @@ def grasp_pose_messages(grasp_pose, header: Header, base_T_camera: np.ndarray | 
     return messages
 
 
-def robot_base(robot_profile_name: str) -> tuple[np.ndarray, str]:
-    """(base_T_camera, base frame id) of a robot profile in config/robots.yaml."""
+def robot_base(robot_profile_name: str, base_T_camera: Sequence[float] = (0.0,)) -> tuple[np.ndarray, str]:
+    """(base_T_camera, base frame id) of a robot profile in config/robots.yaml.
+
+    `base_T_camera`: the `base_T_camera` parameter, 16 numbers row-major (a calibration, or the sim's exact
+    extrinsic given by the suite), or [0.0] for the profile's nominal extrinsic.
+    """
     from deepgrasp_ros.core.robot_profiles import load_robot_profile
+    from deepgrasp_ros.core.transforms import as_transform
 
     config = load_yaml_config('robots.yaml')
     profile = load_robot_profile(robot_profile_name, config)
     base_frame = str(((config.get('robot_models') or {}).get(profile.robot) or {}).get('base_frame', 'base'))
-    return profile.base_T_camera, base_frame
+    values = [float(v) for v in base_T_camera]
+    if values == [0.0]:
+        return profile.base_T_camera, base_frame
+    if len(values) != 16:
+        raise InputError(f'parameter base_T_camera needs 16 numbers (row-major 4x4) or [0.0], got {len(values)}')
+    return as_transform(np.reshape(values, (4, 4))), base_frame

@@ -40,6 +40,7 @@ PARAMETERS = {
     'torch_threads': 'CPU threads for the networks; 0 = torch\'s default (1 is faster on a busy, shared machine)',
     'min_valid_depth': 'fraction of valid depth pixels below which a frame is refused',
     'pre_grasp_distance': 'metres back along the approach direction for the pre-grasp pose',
+    'base_T_camera': 'camera-to-base extrinsic, 16 numbers row-major; [0.0] = the robot profile\'s (calibrate it)',
 }
 
 
@@ -52,7 +53,7 @@ class DetectionNode(Node):
         s = self.settings
         if s['top_k'] < 1 or s['max_frame_age'] <= 0 or s['queue_size'] < 1:
             raise InputError('detection: top_k and queue_size must be >= 1 and max_frame_age > 0')
-        self.base_T_camera, self.base_frame = common.robot_base(s['robot'])
+        self.base_T_camera, self.base_frame = common.robot_base(s['robot'], s['base_T_camera'])
         if s['torch_threads'] > 0:
             import torch
             torch.set_num_threads(s['torch_threads'])

@@ -22,6 +22,7 @@ PARAMETERS = {
     'base_frame': 'frame id of the base-frame poses; empty = the robot model\'s base frame',
     'publish_base_frame': 'also publish grasp/base/pose and grasp/base/pre_grasp_pose in the robot base frame',
     'pre_grasp_distance': 'metres back along the approach direction for the pre-grasp pose',
+    'base_T_camera': 'camera-to-base extrinsic, 16 numbers row-major; [0.0] = the robot profile\'s (calibrate it)',
     'slop': 'seconds within which the rectangle stamp matches a depth / camera info stamp',
     'queue_size': 'newest depth / camera info messages kept for matching by stamp',
 }
@@ -34,7 +35,7 @@ class GraspPoseNode(Node):
         super().__init__(node_name, **kwargs)
         self.settings = common.declare_parameters(self, PARAMETERS, config_node_name='grasp_pose')
         s = self.settings
-        self.base_T_camera, base_frame = common.robot_base(s['robot'])
+        self.base_T_camera, base_frame = common.robot_base(s['robot'], s['base_T_camera'])
         self.base_frame = s['base_frame'] or base_frame
         # pinning: the rectangle of a frame that waited seconds for its mask and for the cascade still finds that
         # frame's depth (frames announced by the segmentation and detection nodes are kept beyond the ring)

@@ -60,6 +60,16 @@ def role_parameters(role: str, robot: str, source: str) -> dict[str, Any]:
     return {}
 
 
+def sim_extrinsic(robot_profile: str, world) -> list[float]:
+    """base_T_camera (16 numbers) of the sim camera for the robot placed in the sim world by the fake robot."""
+    from deepgrasp_ros.core.kinematics import load_robot
+    from deepgrasp_ros.core.robot_profiles import load_robot_profile
+    from deepgrasp_ros.sim.robot_sim import sim_base_T_camera
+
+    model = load_robot(load_robot_profile(robot_profile).robot)
+    return [float(v) for v in sim_base_T_camera(model, world.world_T_camera).reshape(-1)]
+
+
 def build_suite(robot: str = 'baxter_wide', source: str = 'sim', namespace: str = NAMESPACE,
                 roles: Iterable[str] | None = None, overrides: Mapping[str, Mapping[str, Any]] | None = None,
                 context=None, log=print) -> list:
@@ -80,6 +90,12 @@ def build_suite(robot: str = 'baxter_wide', source: str = 'sim', namespace: str 
                 log(f'deepgrasp run: {role} node not installed; skipped')
                 continue
             parameters = role_parameters(role, robot, source)
+            if role in ('detection', 'grasp_pose', 'executor'):
+                world = next((getattr(node, 'world', None) for node in nodes
+                              if getattr(node, 'world', None) is not None), None)
+                if world is not None:
+                    # the sim's exact camera-to-base extrinsic, as `deepgrasp calibrate` would find it
+                    parameters['base_T_camera'] = sim_extrinsic(robot, world)
             parameters.update((overrides or {}).get(role, {}))
             kwargs = {'namespace': namespace, 'parameter_overrides': common.parameter_overrides(parameters)}
             if context is not None:
