@@ -86,3 +86,12 @@ def test_modes_used_per_unit_counts_relative_to_the_units_largest_mode():
     assert reg.modes_used_per_unit(w, modes_of()).tolist() == [1, 3]
     with pytest.raises(ValueError):
         reg.modes_used_per_unit(w, np.zeros(15))   # no groups at all
+
+
+def test_contiguous_fast_path_equals_the_general_grouping():
+    rng = np.random.default_rng(4)
+    modes = modes_of(4, 6)
+    w = torch.tensor(rng.normal(0, 0.2, (5, 24)), dtype=torch.float64)
+    perm = rng.permutation(24)     # same groups, scattered: takes the general path
+    assert math.isclose(float(reg.multimodal_group_penalty(w, modes)),
+                        float(reg.multimodal_group_penalty(w[:, perm], modes[perm])), rel_tol=1e-12)

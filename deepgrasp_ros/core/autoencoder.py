@@ -113,6 +113,7 @@ def train_layer1_sae(x: np.ndarray, scale_mask: np.ndarray, modes: np.ndarray, c
     w.requires_grad_(True)
     xt = torch.as_tensor(x, dtype=dtype)
     st = torch.as_tensor(scale_mask, dtype=dtype)
+    xst = xt * st                      # the scaled inputs x' (computed once)
     modes_t = np.asarray(modes)
 
     def closure() -> float:
@@ -123,8 +124,7 @@ def train_layer1_sae(x: np.ndarray, scale_mask: np.ndarray, modes: np.ndarray, c
         grads = torch.zeros_like(wd)
         wd_leaf = wd.detach().requires_grad_(True)
         for part in _chunks(n):
-            xs = xt[part] * st[part]
-            h = torch.sigmoid(xs @ wd_leaf.T)
+            h = torch.sigmoid(xst[part] @ wd_leaf.T)
             r = h @ wd_leaf
             cost = 0.5 * (st[part] * (r - xt[part]) ** 2).sum() \
                 + config.sparsity * torch.sqrt(h * h + reg.ACTIVATION_ABS_EPS).sum()

@@ -49,8 +49,15 @@ def mode_soft_max(weights: torch.Tensor, modes, alpha: float = PRETRAIN_ALPHA,
     weights: (K, F) (one row per hidden unit); modes: (F,) ints, 1..R, 0 = not part of any group (a bias input).
     """
     a = torch.sqrt(weights.to(torch.float64) ** 2 + eps)
+    groups = _mode_groups(modes)
+    sizes = {len(index) for _, index in groups}
+    if len(sizes) == 1 and np.array_equal(np.concatenate([index for _, index in groups]), np.arange(a.shape[1])):
+        # fast path (the usual channel-major layout): equal, contiguous groups -> one reshape, no copies
+        n = sizes.pop()
+        lse = torch.logsumexp(alpha * a.reshape(a.shape[0], len(groups), n), dim=2) / alpha
+        return lse - (math.log(n) / alpha + math.sqrt(eps))
     columns = []
-    for _, index in _mode_groups(modes):
+    for _, index in groups:
         idx = torch.as_tensor(index, device=weights.device)
         lse = torch.logsumexp(alpha * a.index_select(1, idx), dim=1) / alpha
         # value of the soft max when every weight is 0: (1/alpha) log(n exp(alpha sqrt(eps)))
