@@ -96,12 +96,13 @@ def msg_to_trajectory(msg: JointTrajectory, joint_names):
                       np.asarray(velocities, dtype=float))
 
 
-def parameter_defaults(node_name: str) -> dict:
-    """Code defaults, overridden by a block for this node in config/nodes.yaml when there is one."""
+def parameter_defaults(node_name: str, defaults: dict | None = None) -> dict:
+    """Code defaults, overridden by a block for this node name in config/nodes.yaml when there is one."""
+    defaults = DEFAULTS if defaults is None else defaults
     try:
-        return {**DEFAULTS, **common.node_config_defaults(node_name)}
+        return {**defaults, **common.node_config_defaults(node_name)}
     except InputError:
-        return dict(DEFAULTS)
+        return dict(defaults)
 
 
 class RosArm:
@@ -192,7 +193,7 @@ class ArmExecutorNode(Node):
         from deepgrasp_ros.core.robot_profiles import load_robot_profile
         from deepgrasp_ros.core.transforms import as_transform
 
-        self.settings = common.declare_parameters(self, PARAMETERS, defaults=parameter_defaults('arm_executor'))
+        self.settings = common.declare_parameters(self, PARAMETERS, defaults=parameter_defaults(self.get_name()))
         s = self.settings
         self.profile = load_robot_profile(s['robot'])
         self.robot = load_robot(self.profile.robot)
@@ -354,9 +355,16 @@ class ArmExecutorNode(Node):
             self.get_logger().warning(f'execute_grasp refused: {error}')
         except Exception:  # keep running on a bug; the trace goes to the log
             response.success = False
+            if common.shutting_down(self):
+                response.message = 'the executor is shutting down'
+                return response
             response.message = 'internal error in the executor (see its log)'
             self.get_logger().error(f'execute_grasp failed: {traceback.format_exc()}')
         return response
+
+    def destroy_node(self):
+        self.stopping = True
+        super().destroy_node()
 
 
 def main(args=None) -> int:

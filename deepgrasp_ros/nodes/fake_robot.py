@@ -63,12 +63,9 @@ class FakeRobotNode(Node):
         super().__init__(node_name, **kwargs)
         from deepgrasp_ros.core.kinematics import home_configuration, load_robot
         from deepgrasp_ros.core.robot_profiles import load_robot_profile
-        defaults = dict(DEFAULTS)
-        try:  # a block in config/nodes.yaml overrides the code defaults
-            defaults.update(common.node_config_defaults('fake_robot'))
-        except InputError:
-            pass
-        self.settings = common.declare_parameters(self, PARAMETERS, defaults=defaults)
+        from deepgrasp_ros.nodes.arm_executor import parameter_defaults
+        self.settings = common.declare_parameters(self, PARAMETERS,
+                                                  defaults=parameter_defaults(self.get_name(), DEFAULTS))
         s = self.settings
         if s['rate'] <= 0:
             raise InputError(f"parameter rate must be positive, got {s['rate']}")
@@ -168,7 +165,10 @@ class FakeRobotNode(Node):
                 q = self.sim.joint_positions()
                 width = self.sim.gripper_width()
         except Exception:  # keep running on a bug; the trace goes to the log
-            self._log_once(self.get_logger().error, f'fake robot step failed: {traceback.format_exc()}')
+            if not common.shutting_down(self):
+                self._log_once(self.get_logger().error, f'fake robot step failed: {traceback.format_exc()}')
+            return
+        if common.shutting_down(self):
             return
         msg = JointState()
         msg.header.stamp = self.get_clock().now().to_msg()
@@ -177,6 +177,8 @@ class FakeRobotNode(Node):
         self.joint_state_publisher.publish(msg)
 
     def _publish_hand_image(self) -> None:
+        if common.shutting_down(self):
+            return
         try:
             with self.lock:
                 self._follow_world()
@@ -185,7 +187,15 @@ class FakeRobotNode(Node):
                 image = self.sim.hand_image()
             self.hand_publisher.publish(common.color_to_image(image, header))
         except Exception:
-            self._log_once(self.get_logger().error, f'hand camera render failed: {traceback.format_exc()}')
+            if not common.shutting_down(self):
+                self._log_once(self.get_logger().error, f'hand camera render failed: {traceback.format_exc()}')
+
+    def destroy_node(self):
+        self.stopping = True   # callbacks still running neither publish nor log errors
+        self.timer.cancel()
+        if self.hand_timer is not None:
+            self.hand_timer.cancel()
+        super().destroy_node()
 
 
 def main(args=None) -> int:
