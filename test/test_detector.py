@@ -7,10 +7,11 @@ import numpy as np
 import pytest
 
 from deepgrasp_ros.core.candidates import iterate_candidates, load_profile, search_region
-from deepgrasp_ros.core.detector import GraspDetector, network_inputs
-from deepgrasp_ros.core.features import PATCH, FeatureBatch, extract_features, prepare_frame
+from deepgrasp_ros.core.detector import GraspDetector, WindowScorer, network_inputs
+from deepgrasp_ros.core.features import PATCH, FeatureBatch, ResizedBoxes, extract_features, prepare_frame
 from deepgrasp_ros.core.networks import GraspNetwork, TwoStageModel
 from deepgrasp_ros.core.preprocessing import Preprocessor
+from deepgrasp_ros.core.rgbd import CameraIntrinsics
 from deepgrasp_ros.core.rectangles import angle_difference, rectangle_corners, rectangle_params
 from deepgrasp_ros.errors import InputError
 from test_candidates import bar_scene
@@ -122,6 +123,35 @@ def test_fused_network_inputs_equal_the_preprocessor(scene, model):
         np.testing.assert_allclose(network_inputs(other, batch), other.inputs(batch), atol=1e-4, rtol=1e-5)
 
 
+def random_network(inputs: int, seed: int) -> GraspNetwork:
+    rng = np.random.default_rng(seed)
+    return GraspNetwork(0.05 * rng.standard_normal((inputs, 8)), 0.1 * rng.standard_normal(8),
+                        rng.standard_normal((8, 8)), np.zeros(8), rng.standard_normal(8), 0.0)
+
+
+def test_window_scoring_equals_the_full_feature_path(scene, model):
+    """Scoring from the content window (no padding materialised) gives the networks' logits on full features."""
+    color, depth, mask = scene
+    profile = load_profile('dataset')
+    frame = prepare_frame(color, depth)
+    training = extract_features(frame, np.stack([rectangle_corners(90 + i, 70 + i, 0.1 * i, 30 + i, 12 + i)
+                                                 for i in range(30)]))
+    variants = [model]
+    for pre in (Preprocessor(mask_scaling=False), Preprocessor(channels=('depth', 'Y', 'nz'))):
+        pre.fit(training)
+        variants.append(TwoStageModel(pre, random_network(pre.num_inputs, 7), random_network(pre.num_inputs, 8), {}))
+    angle = next(iterate_candidates(frame, search_region(mask, profile), profile))
+    for candidate_model in variants:
+        scorer = WindowScorer(candidate_model)
+        for block in angle.boxes[::7]:
+            resized = ResizedBoxes(*angle.canvas.box_resized(block.rows, block.cols, block.height, block.width))
+            x, window = scorer.inputs(resized)
+            full = network_inputs(candidate_model, block.features(angle.canvas))
+            for net in ('small', 'large'):
+                np.testing.assert_allclose(scorer.logits(net, x, window),
+                                           getattr(candidate_model, net).logits(full), atol=2e-4, rtol=1e-4)
+
+
 def test_gripper_profile_constrains_the_search(scene, model):
     color, depth, mask = scene
     thin = GraspDetector(model, 'baxter_thin').detect(color, depth, mask=mask, top_k=20)
@@ -141,7 +171,8 @@ def test_chance_mode_needs_no_model_and_is_seeded(scene):
 
 def test_segments_the_object_itself_without_a_mask(scene, model):
     color, depth, mask = scene
-    result = GraspDetector(model, 'dataset').detect(color, depth)
+    intrinsics = CameraIntrinsics(525.0, 525.0, 99.5, 79.5, 200, 160)
+    result = GraspDetector(model, 'dataset').detect(color, depth, intrinsics=intrinsics)
     assert result.segmentation_method == 'plane'
     assert (result.mask & mask).sum() > 0.7 * mask.sum()
     cx, cy, angle, _, _ = rectangle_params(result.best)

@@ -15,7 +15,8 @@ folder) with the same model and search for every path:
   cascade     vectorised two-stage: small network on every candidate, large network on its top T = 100.
 The object mask is given (the simulator's label mask), so segmentation is not timed. Also reported: candidates per
 image, how often the exhaustive best survives into the top T, and the machine (platform, CPU, cores, torch
-threads, load average: on a shared machine, load inflates every number).
+threads, load average: on a shared machine, load inflates every wall-clock number, so the process CPU time of
+each path is reported too; with --threads 1 it is what the path costs one otherwise idle core).
 """
 
 
@@ -82,6 +83,9 @@ def run(args) -> int:
     print(f'cascade speed-up: {summary["speedup_vs_naive"]:.1f}x vs naive (scaled from '
           f'{summary["naive_sampled"]["rectangles_timed_per_image"]} timed rectangles per image), '
           f'{summary["speedup_vs_exhaustive"]:.1f}x vs exhaustive')
+    cpu = summary['cpu_ms_per_image']
+    print(f'process CPU ms per image (all threads; robust to other load): naive {cpu["naive"]:.0f}, exhaustive '
+          f'{cpu["exhaustive"]:.0f}, cascade {cpu["cascade"]:.0f}')
     print(f'machine: {machine["cpu"]}, {machine["usable_cores"]} usable cores, torch {machine["torch"]} with '
           f'{machine["torch_threads"]} threads, load average {machine["load_average"]}')
     print(f'json: {args.json}')

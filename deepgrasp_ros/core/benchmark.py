@@ -43,9 +43,12 @@ class ImageTiming:
     naive_rectangles_timed: int
     exhaustive_best_in_top_t: bool
     cascade_stages_ms: dict = field(default_factory=dict)
+    cpu_ms: dict = field(default_factory=dict)   # process CPU time per path (all threads), robust to a busy machine
 
     def to_dict(self) -> dict:
-        return {k: (round(v, 3) if isinstance(v, float) else v) for k, v in self.__dict__.items()}
+        out = {k: (round(v, 3) if isinstance(v, float) else v) for k, v in self.__dict__.items()}
+        out['cpu_ms'] = {k: round(float(v), 3) for k, v in self.cpu_ms.items()}
+        return out
 
 
 def machine_description() -> dict:
@@ -89,23 +92,30 @@ def bench_frame(detector, frame: BenchFrame, naive_sample: int = 200, seed: int 
     from deepgrasp_ros.core.candidates import iterate_candidates, search_region
     from deepgrasp_ros.core.features import prepare_frame
 
+    c0 = time.process_time()
     cascade = detector.detect(frame.color, frame.depth, mask=frame.mask, mode='cascade')
+    c1 = time.process_time()
     exhaustive = detector.detect(frame.color, frame.depth, mask=frame.mask, mode='exhaustive')
+    c2 = time.process_time()
     t0 = time.perf_counter()
     prepared = prepare_frame(frame.color, frame.depth)
     prepare_ms = (time.perf_counter() - t0) * 1e3
     region = search_region(frame.mask, detector.profile)
     corners = np.concatenate([b.corners for a in iterate_candidates(prepared, region, detector.profile)
                               for b in a.boxes])
+    c3 = time.process_time()
     per_rect_ms, timed = time_naive(detector, prepared, corners, naive_sample, np.random.default_rng(seed))
+    c4 = time.process_time()
     # the large network on the top T, one rectangle at a time as well
     large_ms = _time_large_per_rectangle(detector, prepared, corners[:min(len(corners), detector.top_t)])
     naive_ms = prepare_ms + per_rect_ms * len(corners) + large_ms
+    naive_cpu_ms = ((c4 - c3) / timed * len(corners) + (time.process_time() - c4)) * 1e3
     same = bool(np.allclose(cascade.best, exhaustive.best, atol=1e-6))
     stages = {k: round(float(v), 3) for k, v in cascade.timing_ms.items()}
     return ImageTiming(frame.source, int(cascade.candidates), float(cascade.timing_ms['total']),
                        float(exhaustive.timing_ms['total']), float(naive_ms), float(per_rect_ms), int(timed), same,
-                       stages)
+                       stages, cpu_ms={'cascade': (c1 - c0) * 1e3, 'exhaustive': (c2 - c1) * 1e3,
+                                       'naive': naive_cpu_ms})
 
 
 def _time_large_per_rectangle(detector, prepared, corners: np.ndarray) -> float:
@@ -148,6 +158,8 @@ def summarize(timings: list[ImageTiming]) -> dict:
             'note': 'the per-rectangle path was timed on a random sample of each image\'s candidates and the mean '
                     'cost per rectangle scaled to all candidates, plus the large network on T rectangles one by one',
         },
+        'cpu_ms_per_image': {key: float(np.mean([t.cpu_ms[key] for t in timings]))
+                             for key in ('naive', 'exhaustive', 'cascade')} if timings else {},
         'cascade_stage_ms_mean': {key: float(np.mean([t.cascade_stages_ms.get(key, 0.0) for t in timings]))
                                   for key in timings[0].cascade_stages_ms} if timings else {},
     }

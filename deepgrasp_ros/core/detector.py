@@ -120,6 +120,95 @@ def network_inputs(model, batch) -> np.ndarray:
     return out.reshape(n, -1)
 
 
+class WindowScorer:
+    """The networks applied to boxes straight from the resized content window (`features.ResizedBoxes`).
+
+    The same arithmetic as `network_inputs` + `GraspNetwork.logits` (tests check it), restricted to the rows and
+    columns of the 24 x 24 field that hold content: the zero padding contributes nothing to the first layer, so
+    neither it nor the full 4032-vector is ever materialised. This is what makes feature extraction cheap next to
+    the networks, which is the premise of the paper's cascade. Only for the project's Preprocessor and
+    GraspNetwork (`supports`); anything else uses the generic FeatureBatch path.
+    """
+
+    def __init__(self, model):
+        from deepgrasp_ros.core.features import CHANNELS, COLOR_SCALE, PATCH
+
+        pre = model.preprocessor
+        self.model = model
+        self.pre = pre
+        self.channels = [CHANNELS.index(c) for c in pre.channels]
+        self.r = len(pre.channels)
+        self.means = pre.feature_means.reshape(self.r, PATCH, PATCH).astype(np.float32)
+        self.inv_std = (1.0 / pre.channel_stds.astype(np.float64)).astype(np.float32)
+        self.color_scale = {1 + k: np.float32(1.0 / scale) for k, scale in enumerate(COLOR_SCALE)}
+        self.patch = PATCH
+        self._weights: dict = {}
+
+    @staticmethod
+    def supports(model) -> bool:
+        from deepgrasp_ros.core.networks import GraspNetwork
+        from deepgrasp_ros.core.preprocessing import Preprocessor
+
+        pre = getattr(model, 'preprocessor', None)
+        return (type(pre) is Preprocessor and pre.fitted and type(getattr(model, 'small', None)) is GraspNetwork
+                and type(getattr(model, 'large', None)) is GraspNetwork)
+
+    def inputs(self, boxes) -> tuple[np.ndarray, tuple]:
+        """(X (N, R * rh * rw) float32, window): the network inputs at the content window only."""
+        r0, c0, rh, rw = boxes.window
+        n = boxes.depth.shape[0]
+        valid = boxes.depth_valid()
+        x = np.empty((n, self.r, rh, rw), np.float32)
+        visible = np.empty((n, self.r), np.float32)
+        full = np.float32(rh * rw)
+        for k, channel in enumerate(self.channels):
+            if channel == 0:    # depth: per-patch whitening over the valid pixels, std floor
+                d = boxes.depth.astype(np.float32) * valid
+                count = valid.sum(axis=(1, 2), dtype=np.float64)
+                mean = d.sum(axis=(1, 2), dtype=np.float64) / np.maximum(count, 1.0)
+                centred = (d - mean[:, None, None].astype(np.float32)) * valid
+                var = np.einsum('ijk,ijk->i', centred, centred, dtype=np.float64) / np.maximum(count - 1.0, 1.0)
+                std = np.maximum(np.sqrt(var), self.pre.depth_std_floor).astype(np.float32)
+                np.subtract(centred / std[:, None, None], self.means[k, r0:r0 + rh, c0:c0 + rw], out=x[:, k])
+                x[:, k] *= valid
+                visible[:, k] = count
+            elif channel in self.color_scale:   # Y, U, V: the padding mask only (all visible in the window)
+                np.subtract(boxes.rest[:, channel - 1] * self.color_scale[channel],
+                            self.means[k, r0:r0 + rh, c0:c0 + rw], out=x[:, k])
+                visible[:, k] = full
+            else:               # normals: the depth mask
+                np.subtract(boxes.rest[:, channel] * valid, self.means[k, r0:r0 + rh, c0:c0 + rw], out=x[:, k])
+                x[:, k] *= valid
+                visible[:, k] = valid.sum(axis=(1, 2))
+        scale = np.broadcast_to(self.inv_std[None, :], (n, self.r))
+        if self.pre.mask_scaling:
+            frac = visible / np.float32(self.patch * self.patch)
+            scale = scale / np.maximum(frac, np.float32(self.pre.cap_fraction))
+        x *= scale[:, :, None, None].astype(np.float32)
+        return x.reshape(n, -1), (r0, c0, rh, rw)
+
+    def logits(self, net_name: str, x: np.ndarray, window: tuple) -> np.ndarray:
+        """Positive-class logits of network `net_name` ('small' or 'large') for window inputs (torch matmuls, so
+        that torch's thread setting governs them rather than numpy's BLAS threads, which spin on a busy CPU)."""
+        import torch
+
+        key = (net_name, window)
+        weights = self._weights.get(key)
+        if weights is None:
+            net = getattr(self.model, net_name)
+            r0, c0, rh, rw = window
+            k1 = net.w1.shape[1]
+            w1 = net.w1.reshape(self.r, self.patch, self.patch, k1)[:, r0:r0 + rh, c0:c0 + rw].reshape(-1, k1)
+            weights = tuple(torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32))
+                            for a in (w1, net.b1, net.w2, net.b2, net.w3, np.asarray(net.b3).reshape(1)))
+            self._weights[key] = weights
+        w1, b1, w2, b2, w3, b3 = weights
+        with torch.no_grad():
+            h1 = torch.sigmoid(torch.from_numpy(x) @ w1 + b1)
+            h2 = torch.sigmoid(h1 @ w2 + b2)
+            return (h2 @ w3 + b3).numpy()
+
+
 def _chunks(boxes, size: int):
     """Candidate blocks of one canvas regrouped into chunks of at most `size` rectangles (big blocks are split).
 
@@ -262,7 +351,8 @@ class GraspDetector:
         Timings per result are those of the shared search (the cascade's own cost is its 'features', 'whitening',
         'small' and 'large' entries when run alone with `detect`).
         """
-        from deepgrasp_ros.core.features import FeatureBatch, PreparedFrame, prepare_frame
+        from deepgrasp_ros.core.features import (FeatureBatch, PreparedFrame, ResizedBoxes, extract_features,
+                                                 prepare_frame)
 
         start = time.perf_counter()
         modes = tuple(dict.fromkeys(_canonical_mode(m) for m in modes))
@@ -292,13 +382,31 @@ class GraspDetector:
         rng = np.random.default_rng(self.seed)
         total = 0
         heat = {'angle_index': [], 'left': [], 'right': [], 'score': []} if heatmap else None
+        scorer = WindowScorer(self.model) if need_features and WindowScorer.supports(self.model) else None
+        nets = [net for net, needed in (('small', need_small), ('large', need_large_all)) if needed]
         for angle in iterate_candidates(frame, region, self.profile):
             for chunk in _chunks(angle.boxes, CHUNK):
                 corners = np.concatenate([b.corners for b in chunk])
                 total += len(corners)
                 scores = {}
                 inputs = None
-                if need_features:
+                if scorer is not None:
+                    parts = {net: [] for net in nets}
+                    for block in chunk:
+                        t0 = time.perf_counter()
+                        resized = ResizedBoxes(*angle.canvas.box_resized(block.rows, block.cols, block.height,
+                                                                        block.width, block.column_grid))
+                        t1 = time.perf_counter()
+                        x, window = scorer.inputs(resized)
+                        t2 = time.perf_counter()
+                        timing['features'] += (t1 - t0) * 1e3
+                        timing['whitening'] += (t2 - t1) * 1e3
+                        for net in nets:
+                            t0 = time.perf_counter()
+                            parts[net].append(scorer.logits(net, x, window))
+                            timing[net] += (time.perf_counter() - t0) * 1e3
+                    scores = {net: np.concatenate(parts[net]) for net in nets}
+                elif need_features:
                     t0 = time.perf_counter()
                     batch = FeatureBatch.concatenate([b.features(angle.canvas) for b in chunk])
                     t1 = time.perf_counter()
@@ -306,17 +414,17 @@ class GraspDetector:
                     del batch
                     timing['features'] += (t1 - t0) * 1e3
                     timing['whitening'] += (time.perf_counter() - t1) * 1e3
-                    for net, needed in (('small', need_small), ('large', need_large_all)):
-                        if needed:
-                            t0 = time.perf_counter()
-                            scores[net] = getattr(self.model, net).logits(inputs)
-                            timing[net] += (time.perf_counter() - t0) * 1e3
+                    for net in nets:
+                        t0 = time.perf_counter()
+                        scores[net] = getattr(self.model, net).logits(inputs)
+                        timing[net] += (time.perf_counter() - t0) * 1e3
                 if 'chance' in modes:
                     scores['chance'] = rng.random(len(corners)).astype(np.float32)
+                keep_inputs = need_features and scorer is None and not need_large_all
                 for m, pool in pools.items():
                     net = {'cascade': 'small', 'single_small': 'small', 'exhaustive': 'large',
                            'single_large': 'large', 'chance': 'chance'}[m]
-                    pool.add(scores[net], corners, inputs if m == 'cascade' and not need_large_all else None,
+                    pool.add(scores[net], corners, inputs if m == 'cascade' and keep_inputs else None,
                              extra=scores.get('large') if m == 'cascade' and need_large_all else None)
                 if heat is not None:
                     first = scores.get('small', scores.get('large', scores.get('chance')))
@@ -338,6 +446,13 @@ class GraspDetector:
             if m == 'cascade':
                 if pool.extra is not None:  # the large network already scored every candidate
                     second = pool.extra[order]
+                elif pool.inputs is None:  # window scoring kept no inputs: the T rectangles' reference features
+                    t0 = time.perf_counter()
+                    top = extract_features(frame, final_corners)
+                    t1 = time.perf_counter()
+                    second = self.model.large.logits(network_inputs(self.model, top))
+                    timing['features'] += (t1 - t0) * 1e3
+                    timing['large'] += (time.perf_counter() - t1) * 1e3
                 else:
                     t0 = time.perf_counter()
                     second = self.model.large.logits(pool.inputs[order])

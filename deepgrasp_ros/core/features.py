@@ -464,12 +464,17 @@ class RotatedCanvas:
         and cached, so boxes of every height share it; the row pass runs per box. Both use the same resize
         matrices as the reference path.
         """
-        rows = np.asarray(rows, dtype=np.int64)
-        cols = np.asarray(cols, dtype=np.int64)
         if len(rows) == 0:
             return FeatureBatch.empty()
+        return ResizedBoxes(*self.box_resized(rows, cols, h, w, column_grid)).features()
+
+    def box_resized(self, rows, cols, h: int, w: int, column_grid=None) -> tuple[np.ndarray, np.ndarray]:
+        """The boxes resized into the receptive field, before padding: depth float64 (N, rh, rw) and Y, U, V,
+        valid, nx, ny, nz float32 (N, 7, rh, rw) (see `ResizedBoxes`)."""
         from numpy.lib.stride_tricks import sliding_window_view
 
+        rows = np.asarray(rows, dtype=np.int64)
+        cols = np.asarray(cols, dtype=np.int64)
         rh, rw = fitted_size(h, w)
         grid = np.unique(cols) if column_grid is None else np.asarray(column_grid, dtype=np.int64)
         index = np.searchsorted(grid, cols)
@@ -478,8 +483,30 @@ class RotatedCanvas:
         depth_c, rest_c = self._column_pass(grid, w, rw)
         depth = sliding_window_view(depth_c, h, axis=1)[index, rows]          # (N, rw, h)
         rest = sliding_window_view(rest_c, h, axis=2)[index, :, rows]        # (N, 7, rw, h)
-        depth, rest = _resize_rows(np.swapaxes(depth, 1, 2), np.swapaxes(rest, 2, 3), rh)
-        return _assemble(depth, rest)
+        return _resize_rows(np.swapaxes(depth, 1, 2), np.swapaxes(rest, 2, 3), rh)
+
+
+@dataclass
+class ResizedBoxes:
+    """Boxes of one size resized into the receptive field but not yet padded: depth (N, rh, rw) float64 and the
+    planes Y, U, V, valid, nx, ny, nz (N, 7, rh, rw) float32, which sit at rows r0.., columns c0.. of the 24 x 24
+    field. The detector scores them straight from here, so that the zero padding is never written or read."""
+
+    depth: np.ndarray
+    rest: np.ndarray
+
+    @property
+    def window(self) -> tuple[int, int, int, int]:
+        """(r0, c0, rh, rw): where the content sits in the 24 x 24 field."""
+        rh, rw = self.depth.shape[1:]
+        return _pad_start(rh), _pad_start(rw), rh, rw
+
+    def depth_valid(self) -> np.ndarray:
+        """The binarised valid-depth mask of the content (N, rh, rw) (the depth and normal channels' mask)."""
+        return self.rest[:, _VALID - 1] > MASK_THRESHOLD
+
+    def features(self) -> FeatureBatch:
+        return _assemble(self.depth, self.rest)
 
 
 def _sample_image_bilinear(image: np.ndarray, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
