@@ -27,6 +27,14 @@ def mean_modes_used(weights_units_by_inputs: np.ndarray, threshold: float = USED
     return float(modes_used_per_unit(w, unit_modes(w.shape[1]), threshold).mean())
 
 
+MODE_THRESHOLDS = (0.1, 0.25, 0.5)
+
+
+def modes_used_summary(weights_units_by_inputs: np.ndarray) -> dict[str, float]:
+    """Mean modes used per unit at several relative thresholds (the count depends on where 'used' starts)."""
+    return {f'{t:g}': mean_modes_used(weights_units_by_inputs, t) for t in MODE_THRESHOLDS}
+
+
 def render_features(weights_units_by_inputs: np.ndarray, channels, max_units: int = 64, cell: int = 3,
                     gap: int = 2) -> np.ndarray:
     """uint8 grey image: one row per hidden unit (up to max_units), one 24x24 tile per channel."""

@@ -215,13 +215,15 @@ def cross_validate(rects: RectangleSet, variants: Sequence[str], config, split: 
             net, report = train_network(x, s, _labels(train), pre.modes, cfg, val, progress, f'{variant} fold {fold}')
             seconds = time.perf_counter() - t0
             test_acc = accuracy(net.logits(pre.transform(test.batch)[0]), test.labels)
-            from deepgrasp_ros.core.feature_figure import mean_modes_used
+            from deepgrasp_ros.core.feature_figure import mean_modes_used, modes_used_summary
             entry = {'fold': fold, 'train_rectangles': len(train), 'test_rectangles': len(test),
                      'test_images': len(test_numbers), 'accuracy': test_acc,
                      'train_accuracy': report['train_accuracy'],
                      'validation_accuracy': report.get('validation_accuracy'),
                      'mean_modes_used_pretrained': mean_modes_used(report['pretrained_layer1']),
                      'mean_modes_used_final': mean_modes_used(net.w1.T),
+                     'modes_used_pretrained': modes_used_summary(report['pretrained_layer1']),
+                     'modes_used_final': modes_used_summary(net.w1.T),
                      'train_seconds': seconds,
                      'chosen_epoch': _chosen_epoch(report, cfg)}
             fold_results.append(entry)
@@ -234,6 +236,10 @@ def cross_validate(rects: RectangleSet, variants: Sequence[str], config, split: 
             'folds': fold_results,
             'mean_modes_used_pretrained': float(np.mean([f['mean_modes_used_pretrained'] for f in fold_results])),
             'mean_modes_used_final': float(np.mean([f['mean_modes_used_final'] for f in fold_results])),
+            'modes_used_pretrained': {t: float(np.mean([f['modes_used_pretrained'][t] for f in fold_results]))
+                                      for t in fold_results[0]['modes_used_pretrained']},
+            'modes_used_final': {t: float(np.mean([f['modes_used_final'][t] for f in fold_results]))
+                                 for t in fold_results[0]['modes_used_final']},
             'config': cfg.as_dict(),
         }
     return results
@@ -279,9 +285,13 @@ def markdown_tables(cv: dict | None) -> str:
         lines += [row(key, label, PAPER_TABLE_II) for key, label in TABLE_II_ROWS]
         mode_rows = [(k, v) for k, v in variants.items() if k in ('full', 'l1_only', 'separate_modalities')]
         if mode_rows:
-            lines += ['', 'Mean number of input modes (of 7) used per first-layer unit '
-                      '(max |w| of the mode >= 10 % of the unit\'s largest)', '',
-                      '| Variant | after pretraining | after fine-tuning |', '|---|---|---|']
-            lines += [f"| {k} | {v['mean_modes_used_pretrained']:.2f} | {v['mean_modes_used_final']:.2f} |"
+            thresholds = list(mode_rows[0][1]['modes_used_pretrained'])
+            lines += ['', 'Mean number of input modes (of 7) used per first-layer unit: a mode counts as used when '
+                      "its max |w| is at least t times the unit's largest per-mode max |w|", '',
+                      '| Variant | ' + ' | '.join(f'pretrained, t={t}' for t in thresholds) + ' | '
+                      + ' | '.join(f'fine-tuned, t={t}' for t in thresholds) + ' |',
+                      '|---|' + '---|' * (2 * len(thresholds))]
+            lines += [f'| {k} | ' + ' | '.join(f"{v['modes_used_pretrained'][t]:.2f}" for t in thresholds) + ' | '
+                      + ' | '.join(f"{v['modes_used_final'][t]:.2f}" for t in thresholds) + ' |'
                       for k, v in mode_rows]
     return '\n'.join(lines) + '\n'
