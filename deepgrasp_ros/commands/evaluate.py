@@ -147,8 +147,16 @@ def run(args) -> int:
                              classifier_epochs=min(5, args.epochs - 1), iterations_per_epoch=args.epoch_iters,
                              seed=args.seed,
                              select_epoch_on_validation=not args.no_select_epoch and args.val_rectangles > 0)
+        def save_partial(partial):
+            # long runs: keep what is done so far (the final write below replaces it)
+            if args.json:
+                snapshot = dict(result, cv=partial, partial=True, markdown=rec.markdown_tables(partial))
+                Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+                Path(args.json).write_text(json.dumps(snapshot, indent=2, default=_json_default) + '\n',
+                                           encoding='utf-8')
+
         cv = rec.cross_validate(rects, names, config, args.split, args.cv, args.seed, args.folds,
-                                args.val_rectangles, progress)
+                                args.val_rectangles, progress, on_fold=save_partial)
         result['cv'] = cv
         result['variants'] = {k: {'recognition_accuracy': v['recognition_accuracy'], 'std': v['std'],
                                   'folds_run': len(v['folds']),

@@ -180,12 +180,13 @@ def _labels(rects: RectangleSet) -> np.ndarray:
 
 def cross_validate(rects: RectangleSet, variants: Sequence[str], config, split: str = 'object', k: int = 5,
                    seed: int = 0, folds_to_run: int | None = None, validation_rectangles: int = 300,
-                   progress: bool = False, log=print) -> dict:
+                   progress: bool = False, log=print, on_fold=None) -> dict:
     """k-fold recognition CV for each variant: one network (config.hidden) per fold, trained on the other folds.
 
     config: a training.TrainConfig (its variant field is replaced per variant). With a validation set the epoch is
     chosen per fold on it (config.select_epoch_on_validation). folds_to_run < k runs only the first folds (report
-    says how many ran).
+    says how many ran). on_fold(results) is called after every fold with the results so far (for saving partial
+    results of long runs).
     """
     from deepgrasp_ros.core.training import accuracy, make_preprocessor, train_network
     pool, validation = split_validation(rects, split, validation_rectangles, seed) if validation_rectangles else \
@@ -229,20 +230,26 @@ def cross_validate(rects: RectangleSet, variants: Sequence[str], config, split: 
             fold_results.append(entry)
             log(f'{variant} fold {fold + 1}/{n_run}: accuracy {100 * test_acc:.1f}% '
                 f'({len(test)} test rectangles, {seconds:.0f} s)')
-        accs = np.array([f['accuracy'] for f in fold_results])
-        results['variants'][variant] = {
-            'recognition_accuracy': float(accs.mean()),
-            'std': float(accs.std(ddof=1)) if len(accs) > 1 else 0.0,
-            'folds': fold_results,
-            'mean_modes_used_pretrained': float(np.mean([f['mean_modes_used_pretrained'] for f in fold_results])),
-            'mean_modes_used_final': float(np.mean([f['mean_modes_used_final'] for f in fold_results])),
-            'modes_used_pretrained': {t: float(np.mean([f['modes_used_pretrained'][t] for f in fold_results]))
-                                      for t in fold_results[0]['modes_used_pretrained']},
-            'modes_used_final': {t: float(np.mean([f['modes_used_final'][t] for f in fold_results]))
-                                 for t in fold_results[0]['modes_used_final']},
-            'config': cfg.as_dict(),
-        }
+            results['variants'][variant] = _summarise(fold_results, cfg)
+            if on_fold is not None:
+                on_fold(results)
     return results
+
+
+def _summarise(fold_results: list[dict], cfg) -> dict:
+    accs = np.array([f['accuracy'] for f in fold_results])
+    return {
+        'recognition_accuracy': float(accs.mean()),
+        'std': float(accs.std(ddof=1)) if len(accs) > 1 else 0.0,
+        'folds': fold_results,
+        'mean_modes_used_pretrained': float(np.mean([f['mean_modes_used_pretrained'] for f in fold_results])),
+        'mean_modes_used_final': float(np.mean([f['mean_modes_used_final'] for f in fold_results])),
+        'modes_used_pretrained': {t: float(np.mean([f['modes_used_pretrained'][t] for f in fold_results]))
+                                  for t in fold_results[0]['modes_used_pretrained']},
+        'modes_used_final': {t: float(np.mean([f['modes_used_final'][t] for f in fold_results]))
+                             for t in fold_results[0]['modes_used_final']},
+        'config': cfg.as_dict(),
+    }
 
 
 def _chosen_epoch(report: dict, cfg) -> int | None:
