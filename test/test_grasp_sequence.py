@@ -144,3 +144,19 @@ def test_servo_losing_the_object_aborts_before_the_advance():
     assert not result.success and result.stage == 'servo'
     assert result.reason.startswith('object_lost')
     assert arm.gripper == [profile.open_width_m]   # never closed
+
+
+def test_unreachable_normal_approach_is_turned_towards_vertical(setup):
+    profile, robot, grasp, home = setup
+    # approach tilted 60 degrees, pointing back at the robot: the wrist cannot get behind the object
+    tilt = np.radians(60.0)
+    approach = np.array([-np.sin(tilt), 0.0, -np.cos(tilt)])
+    closing = np.array([0.0, 1.0, 0.0])
+    rotation = np.column_stack([approach, closing, np.cross(approach, closing)])
+    arm = KinematicArm(robot, home)
+    result = GraspSequence(robot, profile).run(GraspTarget(grasp, rotation), arm)
+    assert result.success, result.reason
+    assert any(event.startswith('approach_turned') for event in result.events)
+    used = result.plan.grasp_rotation[:, 0]
+    assert used[2] < approach[2]                      # steeper (closer to straight down) than asked
+    np.testing.assert_allclose(used @ result.plan.grasp_rotation[:, 1], 0.0, atol=1e-9)

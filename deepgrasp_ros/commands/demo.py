@@ -246,7 +246,7 @@ class DemoRunner:
         result.stage, result.reason = ('done', 'lifted and held') if outcome.success else (outcome.stage,
                                                                                           outcome.reason)
         if closing is not None and outcome.plan is not None:
-            approach = base_pose.rotation[:, 0]
+            approach = outcome.plan.grasp_rotation[:, 0]
             offset = closing - outcome.plan.final
             if outcome.servo is not None:   # servoing moved the whole approach line: measure against the grasp
                 result.servo_error_mm = round(1e3 * float(np.linalg.norm(offset - offset.dot(approach) * approach)),
@@ -428,7 +428,7 @@ class GraphDemo:
                 result.stage, result.reason = executed.stage, executed.reason
             closing = self.fake_robot.sim.closing_tool_position
             if closing is not None and executed.plan is not None and executed.servo is not None:
-                approach = executed.plan.target.rotation[:, 0]
+                approach = executed.plan.grasp_rotation[:, 0]
                 offset = closing - executed.plan.final
                 result.servo_error_mm = round(1e3 * float(np.linalg.norm(offset - offset.dot(approach) * approach)),
                                               2)

@@ -73,6 +73,8 @@ class GraspPlan:
     advance_m: float
     q_pre_grasp: np.ndarray
     transfer: list
+    grasp_rotation: np.ndarray | None = None   # the grasp frame executed (the target's unless turned)
+    approach_turned: float = 0.0               # 0 = along the target's approach, 1 = turned to vertical
 
 
 @dataclass
@@ -99,6 +101,26 @@ class SequenceResult:
 
 def _finite(value: float):
     return None if value is None or not math.isfinite(value) else round(float(value), 6)
+
+
+def rotation_angle_between(rotation_a, rotation_b) -> float:
+    cos = (np.trace(np.asarray(rotation_a).T @ np.asarray(rotation_b)) - 1.0) / 2.0
+    return float(math.acos(max(-1.0, min(1.0, cos))))
+
+
+def turned_towards_vertical(grasp_rotation, fraction: float) -> np.ndarray:
+    """The grasp frame with its approach turned `fraction` of the way to straight down (closing re-orthogonalised)."""
+    rotation = np.asarray(grasp_rotation, dtype=float)
+    if fraction <= 0.0:
+        return rotation.copy()
+    down = np.array([0.0, 0.0, -1.0])
+    approach = (1.0 - fraction) * rotation[:, 0] + fraction * down
+    approach /= np.linalg.norm(approach)
+    closing = rotation[:, 1] - rotation[:, 1].dot(approach) * approach
+    if np.linalg.norm(closing) < 1e-6:
+        closing = rotation[:, 2] - rotation[:, 2].dot(approach) * approach
+    closing /= np.linalg.norm(closing)
+    return np.column_stack([approach, closing, np.cross(approach, closing)])
 
 
 def extrude_to_table(points, table_height: float, levels: int = 6) -> np.ndarray:
@@ -151,12 +173,39 @@ class GraspSequence:
             raise GraspRefused('approach_from_below', 'the approach direction points upwards (from under the table)')
 
     def plan(self, target: GraspTarget, q_current, now_s: float | None = None) -> GraspPlan:
-        """Check the target and solve every pose of the sequence before anything moves."""
+        """Check the target and solve every pose of the sequence before anything moves.
+
+        Deliberate difference from the paper: when the arm cannot reach the grasp along the surface normal (a
+        steep approach from the far side, say), the approach is turned half-way and then fully towards vertical
+        about the grasp point, keeping the closing direction as far as possible; `plan.approach_turned` says so.
+        """
         self.check_target(target, now_s)
-        robot, s = self.robot, self.settings
+        robot = self.robot
         q_current = robot.clip(robot.check_q(q_current))
-        position = np.asarray(target.position, dtype=float)
-        approach = np.asarray(target.rotation, dtype=float)[:, 0]
+        failures = []
+        for turn in (0.0, 0.5, 1.0):
+            rotation = turned_towards_vertical(target.rotation, turn)
+            if turn > 0.0 and rotation_angle_between(rotation, target.rotation) < math.radians(5.0):
+                continue
+            best = None
+            for tool_rotation in equivalent_tool_rotations(rotation, robot.name):
+                try:
+                    plan = self._plan_with(target, rotation, tool_rotation, q_current)
+                except PlanningError as error:
+                    failures.append(str(error))
+                    continue
+                distance = float(np.abs(plan.q_pre_grasp - q_current).sum())
+                if best is None or distance < best[0]:
+                    best = (distance, plan)
+            if best is not None:
+                best[1].approach_turned = turn
+                return best[1]
+        raise GraspRefused('unreachable', failures[0])
+
+    def _waypoints(self, position, rotation) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+        """(pre-grasp, final, lift, advance) for one grasp orientation."""
+        s = self.settings
+        approach = np.asarray(rotation, dtype=float)[:, 0]
         pre_grasp = position - s.pre_grasp_distance_m * approach
         advance = s.advance_m
         floor = self.table_height + s.table_clearance_m
@@ -167,24 +216,11 @@ class GraspSequence:
         if advance <= 0.0:
             raise GraspRefused('below_table', 'the pre-grasp pose is already at the table top')
         final = pre_grasp + advance * approach
-        lift = final + np.array([0.0, 0.0, s.lift_m])
-        failures = []
-        best = None
-        for tool_rotation in equivalent_tool_rotations(target.rotation, robot.name):
-            try:
-                plan = self._plan_with(target, tool_rotation, q_current, pre_grasp, final, lift, advance)
-            except PlanningError as error:
-                failures.append(str(error))
-                continue
-            distance = float(np.abs(plan.q_pre_grasp - q_current).sum())
-            if best is None or distance < best[0]:
-                best = (distance, plan)
-        if best is None:
-            raise GraspRefused('unreachable', failures[0])
-        return best[1]
+        return pre_grasp, final, final + np.array([0.0, 0.0, s.lift_m]), advance
 
-    def _plan_with(self, target, tool_rotation, q_current, pre_grasp, final, lift, advance) -> GraspPlan:
+    def _plan_with(self, target, grasp_rotation, tool_rotation, q_current) -> GraspPlan:
         robot = self.robot
+        pre_grasp, final, lift, advance = self._waypoints(np.asarray(target.position, dtype=float), grasp_rotation)
         above = pre_grasp + np.array([0.0, 0.0, TRANSFER_HEIGHT_M])
         above_ik = robot.solve_ik(above, tool_rotation, seed=q_current)
         transfer = []
@@ -201,7 +237,8 @@ class GraspSequence:
         # the advance and the lift must be possible too (re-planned after servoing, checked now)
         advance_path = plan_cartesian_line(robot, q_pre, final, tool_rotation)
         plan_cartesian_line(robot, advance_path.end, lift, tool_rotation)
-        return GraspPlan(target, tool_rotation, pre_grasp, final, lift, advance, q_pre, transfer)
+        return GraspPlan(target, tool_rotation, pre_grasp, final, lift, advance, q_pre, transfer,
+                         np.asarray(grasp_rotation, dtype=float))
 
     # ------------------------------------------------------------------ execution
     def run(self, target: GraspTarget, arm: ArmInterface, now_s: float | None = None) -> SequenceResult:
@@ -222,6 +259,8 @@ class GraspSequence:
         def fail(stage, reason, servo_result=None):
             return SequenceResult(False, stage, reason, True, servo_result, plan.advance_m, events, plan)
 
+        if plan.approach_turned > 0.0:
+            events.append(f'approach_turned:{plan.approach_turned:.1f}')
         arm.set_gripper(profile.open_width_m)
         for trajectory in plan.transfer:
             if not arm.execute(trajectory):
@@ -268,7 +307,7 @@ class GraspSequence:
         intrinsics = camera.intrinsics()
         cam_p, cam_r = hand_camera_pose(plan.pre_grasp, plan.tool_rotation, robot.name, camera.back_offset_m,
                                         camera.side_offset_m, camera.look_at_m)
-        approach = np.asarray(plan.target.rotation, dtype=float)[:, 0]
+        approach = plan.grasp_rotation[:, 0]
         reference = None
         if plan.target.object_points is not None and len(plan.target.object_points):
             points = extrude_to_table(plan.target.object_points, self.table_height)
