@@ -31,8 +31,9 @@ def register(subparsers) -> None:
     parser.add_argument('--seed', type=int, default=0, help='simulator seed (default 0)')
     parser.add_argument('--naive-sample', type=int, default=200, metavar='R',
                         help='candidates per image timed one by one for the naive path (default 200)')
-    parser.add_argument('--threads', type=int, default=None, metavar='T',
-                        help='torch threads (default: torch\'s choice, the number of cores)')
+    parser.add_argument('--threads', type=int, default=1, metavar='T',
+                        help='torch threads (default 1: on a shared, busy CPU two threads made every path several '
+                             'times slower; 0 = torch\'s choice)')
     parser.set_defaults(func=run)
 
 
@@ -50,8 +51,10 @@ def run(args) -> int:
         raise InputError(f'--images must be at least 1, got {args.images}')
     if args.naive_sample < 1:
         raise InputError(f'--naive-sample must be at least 1, got {args.naive_sample}')
-    if args.threads is not None:
-        torch.set_num_threads(max(1, args.threads))
+    if args.threads < 0:
+        raise InputError(f'--threads must be 0 (torch\'s choice) or positive, got {args.threads}')
+    if args.threads > 0:
+        torch.set_num_threads(args.threads)
     detector = GraspDetector(load_model(args.model), profile=args.profile)
     frames = dataset_frames(args.data, args.images) if args.data else sim_frames(args.images, seed=args.seed)
     machine_before = machine_description()

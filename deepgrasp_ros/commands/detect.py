@@ -42,6 +42,8 @@ def register(subparsers) -> None:
     parser.add_argument('--top-k', type=int, default=5, metavar='K', help='rectangles to report (default 5)')
     parser.add_argument('--top-t', type=int, default=None, metavar='T',
                         help='candidates the small network passes to the large one (default: the profile, 100)')
+    parser.add_argument('--threads', type=int, default=0, metavar='T',
+                        help='torch threads (default 0 = torch\'s choice; 1 is faster on a busy shared CPU)')
     parser.add_argument('--json', required=True, metavar='OUT', help='write the result as JSON here')
     parser.add_argument('--draw', metavar='PNG', help='write the annotated frame here')
     parser.add_argument('--heatmap', metavar='PNG', help='write a per-angle score heatmap (paper Fig. 9) here')
@@ -111,8 +113,9 @@ def draw_detection(color_rgb: np.ndarray, result, few: int = 5) -> np.ndarray:
     for a, b, colour, width in ((0, 1, GREEN, 2), (2, 3, GREEN, 2), (1, 2, YELLOW, 3), (3, 0, YELLOW, 3)):
         cv2.line(image, tuple(best[a]), tuple(best[b]), colour, width, cv2.LINE_AA, shift=4)
     label = f'{result.mode}  score {float(result.scores[0]):.2f}  {result.timing_ms["total"]:.0f} ms'
-    cv2.putText(image, label, (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (0, 0, 0), 2, cv2.LINE_AA)
-    cv2.putText(image, label, (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (255, 255, 255), 1, cv2.LINE_AA)
+    (text_w, text_h), _ = cv2.getTextSize(label, cv2.FONT_HERSHEY_SIMPLEX, 0.5, 1)
+    cv2.rectangle(image, (4, 4), (12 + text_w, 12 + text_h), (0, 0, 0), -1)
+    cv2.putText(image, label, (8, 8 + text_h), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
     return image
 
 
@@ -173,6 +176,11 @@ def run(args) -> int:
     mask = read_mask(args.mask) if args.mask else None
     if args.top_k < 1:
         raise InputError(f'--top-k must be at least 1, got {args.top_k}')
+    if args.threads < 0:
+        raise InputError(f'--threads must be 0 (torch\'s choice) or positive, got {args.threads}')
+    if args.threads > 0:
+        import torch
+        torch.set_num_threads(args.threads)
     model = None
     if args.mode != 'chance':
         from deepgrasp_ros.core.networks import load_model

@@ -142,6 +142,7 @@ class WindowScorer:
         self.inv_std = (1.0 / pre.channel_stds.astype(np.float64)).astype(np.float32)
         self.color_scale = {1 + k: np.float32(1.0 / scale) for k, scale in enumerate(COLOR_SCALE)}
         self.patch = PATCH
+        self._color_vector = np.array([1.0 / c for c in COLOR_SCALE], np.float32)[None, :, None, None]
         self._weights: dict = {}
 
     @staticmethod
@@ -158,6 +159,8 @@ class WindowScorer:
         r0, c0, rh, rw = boxes.window
         n = boxes.depth.shape[0]
         valid = boxes.depth_valid()
+        if self.channels == list(range(7)):
+            return self._inputs_all_channels(boxes, valid), (r0, c0, rh, rw)
         x = np.empty((n, self.r, rh, rw), np.float32)
         visible = np.empty((n, self.r), np.float32)
         full = np.float32(rh * rw)
@@ -186,6 +189,40 @@ class WindowScorer:
             scale = scale / np.maximum(frac, np.float32(self.pre.cap_fraction))
         x *= scale[:, :, None, None].astype(np.float32)
         return x.reshape(n, -1), (r0, c0, rh, rw)
+
+    def _depth_whitened(self, depth: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per-patch depth whitening over the valid pixels with the std floor: (whitened (N, rh, rw), count)."""
+        d = depth.astype(np.float32) * valid
+        count = valid.sum(axis=(1, 2), dtype=np.float64)
+        mean = d.sum(axis=(1, 2), dtype=np.float64) / np.maximum(count, 1.0)
+        centred = (d - mean[:, None, None].astype(np.float32)) * valid
+        var = np.einsum('ijk,ijk->i', centred, centred, dtype=np.float64) / np.maximum(count - 1.0, 1.0)
+        std = np.maximum(np.sqrt(var), self.pre.depth_std_floor).astype(np.float32)
+        centred /= std[:, None, None]
+        return centred, count
+
+    def _inputs_all_channels(self, boxes, valid: np.ndarray) -> np.ndarray:
+        """The 7-channel case with whole channel groups per numpy call (the same arithmetic as the loop)."""
+        r0, c0, rh, rw = boxes.window
+        n = boxes.depth.shape[0]
+        means = self.means[:, r0:r0 + rh, c0:c0 + rw]
+        vf = valid.astype(np.float32)
+        x = np.empty((n, 7, rh, rw), np.float32)
+        whitened, count = self._depth_whitened(boxes.depth, valid)
+        np.subtract(whitened, means[0], out=x[:, 0])
+        x[:, 0] *= vf
+        np.multiply(boxes.rest[:, 0:3], self._color_vector, out=x[:, 1:4])
+        x[:, 1:4] -= means[1:4]
+        np.subtract(boxes.rest[:, 4:7], means[4:7], out=x[:, 4:7])
+        x[:, 4:7] *= vf[:, None]
+        scale = np.broadcast_to(self.inv_std[None, :], (n, 7)).copy()
+        if self.pre.mask_scaling:
+            frac = np.empty((n, 7), np.float32)
+            frac[:, [0, 4, 5, 6]] = (count / (self.patch * self.patch))[:, None]
+            frac[:, 1:4] = rh * rw / (self.patch * self.patch)
+            scale /= np.maximum(frac, np.float32(self.pre.cap_fraction))
+        x *= scale[:, :, None, None]
+        return x.reshape(n, -1)
 
     def logits(self, net_name: str, x: np.ndarray, window: tuple) -> np.ndarray:
         """Positive-class logits of network `net_name` ('small' or 'large') for window inputs (torch matmuls, so
