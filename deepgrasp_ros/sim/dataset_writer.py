@@ -24,7 +24,7 @@ from deepgrasp_ros.sim.objects import OBJECT_SETS, catalogue, graspable_scale, o
 
 GENERATOR_VERSION = 'deepgrasp_ros.sim 1'
 FIRST_IMAGE_NUMBER = 100           # Cornell numbering starts at pcd0100
-MAX_SCENE_ATTEMPTS = 10   # 2 drops as planned, 4 with the object scaled down, 4 with another object
+MAX_SCENE_ATTEMPTS = 30   # 2 drops as planned, 4 with the object scaled down, then other objects (2 drops each)
 SHRINK_FROM = 2
 SWITCH_OBJECT_AT = 6
 
@@ -111,7 +111,7 @@ class _Generator:
         main = self.plan[index]
         for attempt in range(MAX_SCENE_ATTEMPTS):
             rng = np.random.default_rng([recipe.seed, 2, index, attempt])
-            if attempt == SWITCH_OBJECT_AT:
+            if attempt >= SWITCH_OBJECT_AT and (attempt - SWITCH_OBJECT_AT) % 2 == 0:
                 # this object gives no graspable pose at its size: use another one for this image (recorded)
                 main = int(rng.choice([i for i in self.pool if i != main]))
             others = [int(i) for i in rng.permutation([i for i in self.pool if i != main])
@@ -131,8 +131,9 @@ class _Generator:
             if positives and negatives and np.count_nonzero(frame.labels) > 0:
                 break
         else:
+            replacements = (MAX_SCENE_ATTEMPTS - SWITCH_OBJECT_AT) // 2
             raise RuntimeError(f'image {number}: no scene with both a positive and a negative grasp after '
-                               f'{MAX_SCENE_ATTEMPTS} drops of object {self.plan[index]} and a replacement')
+                               f'{MAX_SCENE_ATTEMPTS} drops of object {self.plan[index]} and {replacements} others')
         background = world.render_background()
         folder = image_dir(self.root, number)
         folder.mkdir(parents=True, exist_ok=True)
