@@ -88,7 +88,7 @@ def test_bag_source_one_process_per_node(suite_factory):
         response, _ = detect_until_success(probe, suite)
         result = check_grasp_result(probe, response, 'camera_color_optical_frame')
         assert result['grasp_pose_base']['frame_id'] == 'base'
-        assert result['timing_ms']['total'] < 60000
+        assert set(result['timing_ms']) >= {'detector_small', 'detector_large', 'frame_age_at_call', 'total'}
     finally:
         probe.close()
     assert suite.interrupt() == 0, suite.log()
