@@ -1,6 +1,8 @@
 """The paper's grasp sequence on a kinematic fake arm: distances, order, limits, and the refusals with reasons."""
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -154,9 +156,23 @@ def test_unreachable_normal_approach_is_turned_towards_vertical(setup):
     closing = np.array([0.0, 1.0, 0.0])
     rotation = np.column_stack([approach, closing, np.cross(approach, closing)])
     arm = KinematicArm(robot, home)
-    result = GraspSequence(robot, profile).run(GraspTarget(grasp, rotation), arm)
+    normal_profile = dataclasses.replace(profile, sequence=dataclasses.replace(profile.sequence,
+                                                                               max_approach_tilt_deg=90.0))
+    result = GraspSequence(robot, normal_profile).run(GraspTarget(grasp, rotation), arm)
     assert result.success, result.reason
     assert any(event.startswith('approach_turned') for event in result.events)
     used = result.plan.grasp_rotation[:, 0]
     assert used[2] < approach[2]                      # steeper (closer to straight down) than asked
     np.testing.assert_allclose(used @ result.plan.grasp_rotation[:, 1], 0.0, atol=1e-9)
+
+
+def test_default_profiles_approach_top_down(setup):
+    profile, robot, grasp, home = setup
+    tilt = np.radians(35.0)
+    approach = np.array([0.0, np.sin(tilt), -np.cos(tilt)])
+    closing = np.array([1.0, 0.0, 0.0])
+    rotation = np.column_stack([approach, closing, np.cross(approach, closing)])
+    plan = GraspSequence(robot, profile).plan(GraspTarget(grasp, rotation), home)
+    np.testing.assert_allclose(plan.grasp_rotation[:, 0], [0.0, 0.0, -1.0], atol=1e-9)
+    np.testing.assert_allclose(plan.grasp_rotation[:, 1], closing, atol=1e-9)   # the closing direction is kept
+    np.testing.assert_allclose(plan.pre_grasp, grasp + [0.0, 0.0, 0.10], atol=1e-9)

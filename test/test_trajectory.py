@@ -55,9 +55,8 @@ def test_waypoint_outside_limits_is_refused(baxter):
 
 
 def test_cartesian_line_stays_on_the_line(baxter):
-    position, rotation = baxter.forward_kinematics(baxter.mid_range)
-    start = baxter.solve_ik(np.array([0.7, 0.25, 0.0]), rotation @ np.diag([1, -1, -1]) if rotation[2, 2] > 0 else rotation)
-    q0 = start.q
+    from deepgrasp_ros.core.kinematics import home_configuration
+    q0 = home_configuration(baxter)
     p0, r0 = baxter.forward_kinematics(q0)
     target = p0 + np.array([0.0, 0.0, 0.14])
     trajectory = plan_cartesian_line(baxter, q0, target, r0)

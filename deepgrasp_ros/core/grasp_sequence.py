@@ -123,6 +123,28 @@ def turned_towards_vertical(grasp_rotation, fraction: float) -> np.ndarray:
     return np.column_stack([approach, closing, np.cross(approach, closing)])
 
 
+def limit_tilt(grasp_rotation, max_tilt_rad: float) -> np.ndarray:
+    """The grasp frame with its approach turned towards straight down until it is at most max_tilt_rad from it."""
+    rotation = np.asarray(grasp_rotation, dtype=float)
+    approach = rotation[:, 0]
+    tilt = math.acos(max(-1.0, min(1.0, -approach[2])))
+    if tilt <= max_tilt_rad + 1e-12:
+        return rotation.copy()
+    down = np.array([0.0, 0.0, -1.0])
+    axis = np.cross(approach, down)
+    if np.linalg.norm(axis) < 1e-9:   # pointing straight up: any horizontal axis
+        axis = np.array([1.0, 0.0, 0.0])
+    axis /= np.linalg.norm(axis)
+    angle = tilt - max_tilt_rad
+    new = (approach * math.cos(angle) + np.cross(axis, approach) * math.sin(angle)
+           + axis * axis.dot(approach) * (1 - math.cos(angle)))
+    closing = rotation[:, 1] - rotation[:, 1].dot(new) * new
+    if np.linalg.norm(closing) < 1e-6:
+        closing = rotation[:, 2] - rotation[:, 2].dot(new) * new
+    closing /= np.linalg.norm(closing)
+    return np.column_stack([new, closing, np.cross(new, closing)])
+
+
 def extrude_to_table(points, table_height: float, levels: int = 6) -> np.ndarray:
     """The Kinect's object points (base frame) completed as a 2.5-D solid: each point copied down to the table.
 
@@ -183,9 +205,12 @@ class GraspSequence:
         robot = self.robot
         q_current = robot.clip(robot.check_q(q_current))
         failures = []
+        requested = np.asarray(target.rotation, dtype=float)
+        if self.settings.max_approach_tilt_deg < 90.0:
+            requested = limit_tilt(requested, math.radians(self.settings.max_approach_tilt_deg))
         for turn in (0.0, 0.5, 1.0):
-            rotation = turned_towards_vertical(target.rotation, turn)
-            if turn > 0.0 and rotation_angle_between(rotation, target.rotation) < math.radians(5.0):
+            rotation = turned_towards_vertical(requested, turn)
+            if turn > 0.0 and rotation_angle_between(rotation, requested) < math.radians(5.0):
                 continue
             best = None
             for tool_rotation in equivalent_tool_rotations(rotation, robot.name):

@@ -239,7 +239,8 @@ class RobotModel:
                 np.all(np.isfinite(position)) and np.all(np.isfinite(rotation))):
             raise InputError(f'{self.name}: IK target needs a finite position (3,) and rotation (3, 3)')
         if abs(np.linalg.det(rotation) - 1.0) > 1e-3 or np.abs(rotation.T @ rotation - np.eye(3)).max() > 1e-3:
-            raise InputError(f'{self.name}: IK target rotation is not a rotation matrix (det {np.linalg.det(rotation):.3f})')
+            raise InputError(f'{self.name}: IK target rotation is not a rotation matrix '
+                             f'(det {np.linalg.det(rotation):.3f})')
         pin = self._pin
         target = self._root_T_base * pin.SE3(rotation, position)  # IK runs in the URDF root frame
         seeds = []

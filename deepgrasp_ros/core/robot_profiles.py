@@ -53,6 +53,7 @@ class SequenceSettings:
     hold_s: float = 1.0
     max_pose_age_s: float = 5.0
     table_clearance_m: float = 0.005
+    max_approach_tilt_deg: float = 90.0   # approach turned towards vertical beyond this tilt (90 = the normal as is)
 
 
 @dataclass(frozen=True)

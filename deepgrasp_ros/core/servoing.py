@@ -9,9 +9,9 @@ centre the object. Here:
   colour;
 * the reference: where the object should appear if the arm were exactly at the planned pre-grasp, i.e. the
   Kinect's object points (completed down to the table, see grasp_sequence.extrude_to_table) projected into the hand
-  camera at that pose as a silhouette; the error is the shift that best aligns the observed mask with it. Deliberate difference from the paper's
-  "centre the object": the grasp point need not be the object's centre (a handle, a rim), and centring the object
-  would move the gripper off the detected grasp. Without a prediction the image centre is used (the paper's rule);
+  camera at that pose as a silhouette; the error is the shift that best aligns the observed mask with it.
+  Deliberate difference from the paper's "centre the object": the grasp point need not be the object's centre (a
+  handle, a rim), and centring the object would move the gripper off the detected grasp. Without a prediction the image centre is used (the paper's rule);
 * the correction: pixel error times depth over focal length, a proportional step (gain < 1) along the hand
   camera's x and y (both perpendicular to the approach), repeated until the error is under tolerance.
 

@@ -43,6 +43,8 @@ PARAMETERS = {
     'table_height': 'table top z in the base frame in metres; \'\' = the robot model\'s nominal table height',
     'max_pose_age': 'seconds: a grasp pose older than this is refused as stale',
     'visual_servoing': 'auto (the profile decides) | on | off',
+    'max_approach_tilt': 'degrees from vertical the approach may keep (0 = top-down, 90 = the surface normal as '
+                         'the paper); negative = the profile\'s',
     'trajectory_timeout': 'extra seconds to wait for the arm beyond a trajectory\'s duration',
     'goal_tolerance': 'radians: the arm has reached a trajectory\'s end when every joint is this close',
     'gripper_timeout': 'seconds to wait for the gripper to stop moving',
@@ -50,7 +52,8 @@ PARAMETERS = {
 }
 DEFAULTS = {
     'robot': 'baxter_wide', 'base_T_camera': [0.0], 'table_height': '', 'max_pose_age': 5.0,
-    'visual_servoing': 'auto', 'trajectory_timeout': 5.0, 'goal_tolerance': 0.002, 'gripper_timeout': 3.0,
+    'visual_servoing': 'auto', 'max_approach_tilt': -1.0, 'trajectory_timeout': 5.0, 'goal_tolerance': 0.002,
+    'gripper_timeout': 3.0,
     'hand_image_max_age': 1.0,
 }
 
@@ -215,6 +218,10 @@ class ArmExecutorNode(Node):
             import dataclasses
             profile = dataclasses.replace(profile, sequence=dataclasses.replace(
                 profile.sequence, max_pose_age_s=float(s['max_pose_age'])))
+        if s['max_approach_tilt'] >= 0:
+            import dataclasses
+            profile = dataclasses.replace(profile, sequence=dataclasses.replace(
+                profile.sequence, max_approach_tilt_deg=float(s['max_approach_tilt'])))
         self.profile = profile
         self.sequence = GraspSequence(self.robot, profile, table_height=table)
         self.base_frame = self.robot.base_frame

@@ -51,8 +51,8 @@ class RobotSim:
         self.q = robot.mid_range.copy() if q_home is None else robot.clip(robot.check_q(q_home))
         self.position_error = np.asarray(position_error_m, dtype=float).reshape(3)
         # the fingers are hardware: their pad width is the profile's, whatever rectangle was detected
-        self.gripper = world.gripper(profile.gripper_setting,
-                                     plate_length_m=profile.finger_width_m if plate_length_m is None else plate_length_m)
+        plate = profile.finger_width_m if plate_length_m is None else plate_length_m
+        self.gripper = world.gripper(profile.gripper_setting, plate_length_m=plate)
         self.time_s = 0.0
         self.commanded_width = profile.open_width_m
         self._initial_heights = {}
