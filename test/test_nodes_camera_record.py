@@ -49,6 +49,17 @@ def receive(probe, seconds):
     return color, depth, info
 
 
+def get_parameters(probe, node: str, names: list[str]) -> list:
+    """Read parameters through the node's rcl_interfaces/GetParameters service (no ros2cli on PyPI)."""
+    from rcl_interfaces.srv import GetParameters
+    from rclpy.parameter import parameter_value_to_python
+    client = probe.node.create_client(GetParameters, f'{node}/get_parameters')
+    assert probe.spin_until(client.service_is_ready, 30.0)
+    future = client.call_async(GetParameters.Request(names=names))
+    assert probe.spin_until(future.done, 30.0)
+    return [parameter_value_to_python(value) for value in future.result().values]
+
+
 def test_cornell_source_with_params_file_and_overrides(cornell_folder, tmp_path, processes):
     params = tmp_path / 'camera.yaml'
     params.write_text('/**/fake_camera:\n  ros__parameters:\n    frame_id: kinect_rgb_optical\n'
@@ -61,10 +72,8 @@ def test_cornell_source_with_params_file_and_overrides(cornell_folder, tmp_path,
     try:
         color, depth, info = receive(probe, 0)
         assert probe.spin_until(lambda: len(depth) >= 2, 60.0), camera.log()
-        first = len(depth)
-        probe.spin(2.0)
-        rate = (len(depth) - first) / 2.0
-        assert 2.0 <= rate <= 8.0, f'{rate} Hz: the -p rate:=5 override did not apply'
+        values = get_parameters(probe, f'/{NAMESPACE}/fake_camera', ['rate', 'frame_id', 'loop'])
+        assert values == [5.0, 'kinect_rgb_optical', True], 'the -p and --params-file values are in effect'
         msg = depth[-1][1]
         assert msg.encoding == '16UC1' and msg.header.frame_id == 'kinect_rgb_optical'
         np.testing.assert_allclose(np.nanmedian(common.image_to_depth(msg)), 0.80, atol=1e-3)

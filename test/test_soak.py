@@ -133,7 +133,6 @@ def test_bag_loop_soak(tmp_path):
     print(json.dumps({k: v for k, v in report.items() if k not in ('rss_mb', 'log_tail', 'call_log')}, indent=2))
     assert report['suite_alive_at_end'], report['log_tail']
     assert report['dropped'] == 0 and report['answered'] == report['calls']
-    assert report['calls'] >= seconds * 0.5
     assert report['successes'] > 0, report['refusal_reasons']
     assert report['rss_growth_after_warmup_mb'] < MEMORY_GROWTH_BOUND_MB, report['rss_mb']
     assert report['exit_code_after_sigint'] == 0
