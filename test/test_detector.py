@@ -8,7 +8,7 @@ import pytest
 
 from deepgrasp_ros.core.candidates import iterate_candidates, load_profile, search_region
 from deepgrasp_ros.core.detector import GraspDetector, WindowScorer, network_inputs
-from deepgrasp_ros.core.features import PATCH, FeatureBatch, ResizedBoxes, extract_features, prepare_frame
+from deepgrasp_ros.core.features import PATCH, ResizedBoxes, extract_features, prepare_frame
 from deepgrasp_ros.core.networks import GraspNetwork, TwoStageModel
 from deepgrasp_ros.core.preprocessing import Preprocessor
 from deepgrasp_ros.core.rgbd import CameraIntrinsics

@@ -21,7 +21,7 @@ scene = _scene_fixture
 
 def test_bench_frame_times_the_three_paths_on_the_same_candidates(model):
     color, depth, mask = bar_scene(angle_deg=40.0)
-    detector = GraspDetector(model, 'baxter_thin')
+    detector = GraspDetector(model, 'baxter_thin', top_t=10)
     timing = bench_frame(detector, BenchFrame(color, depth, mask, 'bar'), naive_sample=20)
     assert timing.candidates > 100 and timing.naive_rectangles_timed == 20
     assert timing.cascade_ms > 0 and timing.exhaustive_ms > 0 and timing.naive_ms > 0

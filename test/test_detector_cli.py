@@ -67,7 +67,6 @@ def test_detect_reports_bad_input_in_one_line(frame_files, capsys):
 
 def test_detect_runs_on_a_real_cornell_frame_without_background(cornell_samples_dir, tmp_path):
     """The paper's setting without a background image: the table plane is fitted, the grasp lies on the object."""
-    from deepgrasp_ros.core.rectangles import rectangle_params
     from test_detector import template_network
     from deepgrasp_ros.core.features import extract_features, prepare_frame
     from deepgrasp_ros.core.networks import TwoStageModel

@@ -74,7 +74,8 @@ def machine_description() -> dict:
             'torch_threads': torch.get_num_threads(), 'load_average': list(load) if load else None}
 
 
-def time_naive(detector, frame_prepared, corners: np.ndarray, sample: int, rng: np.random.Generator) -> tuple[float, int]:
+def time_naive(detector, frame_prepared, corners: np.ndarray, sample: int,
+               rng: np.random.Generator) -> tuple[float, int]:
     """Mean ms per rectangle of the per-rectangle path (features, whitening, small network) on a random sample."""
     from deepgrasp_ros.core.features import extract_features
 
