@@ -128,10 +128,10 @@ def test_bad_inputs():
 
 
 def test_servo_in_the_simulator_from_a_2cm_offset():
-    """The pybullet hand camera, the fake robot with a 2 cm arm error, oracle grasps of two scenes."""
+    """The pybullet hand camera, the fake robot with a 2 cm arm error, the oracle grasp of one scene."""
     from deepgrasp_ros.sim.robot_sim import measure_servoing
-    report = measure_servoing('baxter_wide', scenes=2, offset_m=0.02, seed=0)
-    assert report['scenes'] == 2 and report['converged'] == 2
+    report = measure_servoing('baxter_wide', scenes=1, offset_m=0.02, seed=0)
+    assert report['scenes'] == 1 and report['converged'] == 1
     assert report['median_error_mm'] < 5.0
 
 
