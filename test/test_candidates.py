@@ -51,9 +51,13 @@ def test_candidates_cover_the_object_by_half_and_stay_in_the_image():
     frame = prepare_frame(color, depth)
     counted = 0
     for angle in iterate_candidates(frame, region, profile):
+        x0, y0, x1, y1 = region.crop
         for boxes in angle.boxes:
             assert np.all(boxes.corners[..., 0] >= 0) and np.all(boxes.corners[..., 0] <= W - 1)
             assert np.all(boxes.corners[..., 1] >= 0) and np.all(boxes.corners[..., 1] <= H - 1)
+            # inside the crop (the object's bounding box +- 20 px), as the original's rotated-crop test
+            assert np.all(boxes.corners[..., 0] >= x0 - 0.5) and np.all(boxes.corners[..., 0] <= x1 + 0.5)
+            assert np.all(boxes.corners[..., 1] >= y0 - 0.5) and np.all(boxes.corners[..., 1] <= y1 + 0.5)
             for corners in boxes.corners[::17]:
                 cx, cy, ang, w, h = rectangle_params(corners)
                 assert w == pytest.approx(boxes.width) and h == pytest.approx(boxes.height)
@@ -66,7 +70,7 @@ def test_candidates_cover_the_object_by_half_and_stay_in_the_image():
                 py = np.rint(cy + jj * u[1] + ii * v[1]).astype(int)
                 assert region.dilated_mask[py, px].mean() >= 0.45
             counted += len(boxes)
-    assert counted > 1000
+    assert counted > 500
 
 
 def test_empty_mask_and_too_small_image_are_clear_errors():

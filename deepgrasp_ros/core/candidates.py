@@ -3,9 +3,8 @@
 Follows the original detector (original_code_facts.md section 6.2, steps 2 and 5 to 8): the object blob's bounding
 box +- 20 px is the crop, the blob dilated by a 41 x 41 box is the mask, and for every angle the crop is resampled once
 on a rotated grid (`features.RotatedCanvas`), on which axis-aligned boxes are scanned with a 10 px step. A box is a
-candidate when at least half of it lies on the dilated mask and all four corners lie inside the image.
-Deliberate difference: the corner test is on the image itself rather than on a rotated "valid image" mask of the
-crop (the canvas samples real pixels beyond the crop, where the original's imrotate filled zeros).
+candidate when at least half of it lies on the dilated mask and all four corners lie inside the crop (as the
+original's test against the rotated crop's valid region) and the image.
 """
 from __future__ import annotations
 
@@ -165,11 +164,14 @@ def _box_sums(integral: np.ndarray, rows: np.ndarray, cols: np.ndarray, h: int, 
             + integral[rows, cols])
 
 
-def enumerate_boxes(canvas, profile: SearchProfile, image_shape: tuple[int, int]) -> list[CandidateBoxes]:
+def enumerate_boxes(canvas, profile: SearchProfile, image_shape: tuple[int, int],
+                    crop: tuple[int, int, int, int] | None = None) -> list[CandidateBoxes]:
     """Candidate boxes on one `RotatedCanvas` whose `extra['object']` holds the resampled dilated object mask.
 
     Boxes start at canvas row/column 1, 1 + step, ... (the canvas keeps a one-pixel margin for the normals), and
-    are kept when the box covers the dilated mask at least `object_fraction` and its corners lie in the image.
+    are kept when the box covers the dilated mask at least `object_fraction`, its corners lie in the image and,
+    when `crop` (x0, y0, x1, y1) is given, inside the crop's pixel extent (the original's corner test against the
+    rotated crop).
     """
     from deepgrasp_ros.core.rectangles import rectangles_inside_image
 
@@ -193,6 +195,10 @@ def enumerate_boxes(canvas, profile: SearchProfile, image_shape: tuple[int, int]
             continue
         corners = canvas.box_corners(rr, cc, h, w)
         inside = rectangles_inside_image(corners, image_w, image_h)
+        if crop is not None:
+            x0, y0, x1, y1 = crop
+            inside &= np.all((corners[..., 0] >= x0 - 0.5) & (corners[..., 0] <= x1 + 0.5)
+                             & (corners[..., 1] >= y0 - 0.5) & (corners[..., 1] <= y1 + 0.5), axis=1)
         if inside.any():
             out.append(CandidateBoxes(h, w, rr[inside], cc[inside], corners[inside], col_starts))
     return out
@@ -229,7 +235,8 @@ def iterate_candidates(frame, region: SearchRegion, profile: SearchProfile) -> I
     dilated = region.dilated_mask.astype(np.float32)
     for index, angle in enumerate(profile.angles_rad):
         canvas = RotatedCanvas(frame, float(angle), (x0, y0, x1, y1), extra_planes={'object': dilated})
-        yield AngleCandidates(index, float(angle), canvas, enumerate_boxes(canvas, profile, region.image_shape))
+        yield AngleCandidates(index, float(angle), canvas,
+                              enumerate_boxes(canvas, profile, region.image_shape, region.crop))
 
 
 def count_candidates(frame, region: SearchRegion, profile: SearchProfile) -> int:
