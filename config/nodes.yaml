@@ -56,4 +56,4 @@
     pre_grasp_distance: 0.10     # metres back along the approach for the pre-grasp pose (the paper's 10 cm)
     base_T_camera: [0.0]         # camera-to-base, 16 numbers row-major; [0.0] = robots.yaml's (deepgrasp calibrate)
     slop: 0.02                   # seconds within which the rectangle's stamp matches a depth / camera info stamp
-    queue_size: 60               # newest depth / camera info messages kept (2 s at 30 Hz; frames being segmented are pinned)
+    queue_size: 60               # newest depth / camera info kept (2 s at 30 Hz; announced frames are pinned)
