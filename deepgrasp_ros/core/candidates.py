@@ -201,6 +201,12 @@ def enumerate_boxes(canvas, profile: SearchProfile, image_shape: tuple[int, int]
                              & (corners[..., 1] >= y0 - 0.5) & (corners[..., 1] <= y1 + 0.5), axis=1)
         if inside.any():
             out.append(CandidateBoxes(h, w, rr[inside], cc[inside], corners[inside], col_starts))
+    # each width's column pass only for the columns its boxes use (every height of that width shares it)
+    for width in {b.width for b in out}:
+        same = [b for b in out if b.width == width]
+        used = np.unique(np.concatenate([b.cols for b in same]))
+        for b in same:
+            b.column_grid = used
     return out
 
 
