@@ -23,7 +23,7 @@ from deepgrasp_ros.core.candidates import (SearchProfile, check_image_fits, iter
                                            search_region)
 from deepgrasp_ros.errors import InputError
 
-CHUNK = 256  # rectangles per feature/network step (see _chunks)
+CHUNK = 1024  # rectangles per feature/network step (see _chunks)
 MODES = ('cascade', 'exhaustive', 'single_small', 'single_large', 'chance')
 MODE_ALIASES = {'two_stage': 'cascade', 'two-stage': 'cascade', 'first_pass': 'single_small',
                 'second_pass': 'single_large'}
@@ -428,20 +428,29 @@ class GraspDetector:
                 scores = {}
                 inputs = None
                 if scorer is not None:
-                    parts = {net: [] for net in nets}
-                    for block in chunk:
-                        t0 = time.perf_counter()
+                    # boxes whose content fills the same window of the field (e.g. 10x20, 20x40, 30x60) are
+                    # whitened and scored together: fewer, larger numpy and torch calls
+                    t0 = time.perf_counter()
+                    groups: dict = {}
+                    for index, block in enumerate(chunk):
                         resized = ResizedBoxes(*angle.canvas.box_resized(block.rows, block.cols, block.height,
                                                                         block.width, block.column_grid))
+                        groups.setdefault(resized.window, []).append((index, resized))
+                    timing['features'] += (time.perf_counter() - t0) * 1e3
+                    parts = {net: [None] * len(chunk) for net in nets}
+                    for members in groups.values():
                         t1 = time.perf_counter()
-                        x, window = scorer.inputs(resized)
-                        t2 = time.perf_counter()
-                        timing['features'] += (t1 - t0) * 1e3
-                        timing['whitening'] += (t2 - t1) * 1e3
+                        merged = ResizedBoxes(np.concatenate([r.depth for _, r in members]),
+                                              np.concatenate([r.rest for _, r in members]))
+                        x, window = scorer.inputs(merged)
+                        timing['whitening'] += (time.perf_counter() - t1) * 1e3
+                        bounds = np.cumsum([0] + [len(r.depth) for _, r in members])
                         for net in nets:
-                            t0 = time.perf_counter()
-                            parts[net].append(scorer.logits(net, x, window))
-                            timing[net] += (time.perf_counter() - t0) * 1e3
+                            t2 = time.perf_counter()
+                            logits = scorer.logits(net, x, window)
+                            timing[net] += (time.perf_counter() - t2) * 1e3
+                            for k, (index, _) in enumerate(members):
+                                parts[net][index] = logits[bounds[k]:bounds[k + 1]]
                     scores = {net: np.concatenate(parts[net]) for net in nets}
                 elif need_features:
                     t0 = time.perf_counter()
