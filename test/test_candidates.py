@@ -53,11 +53,12 @@ def test_candidates_cover_the_object_by_half_and_stay_in_the_image():
     for angle in iterate_candidates(frame, region, profile):
         x0, y0, x1, y1 = region.crop
         for boxes in angle.boxes:
-            assert np.all(boxes.corners[..., 0] >= 0) and np.all(boxes.corners[..., 0] <= W - 1)
-            assert np.all(boxes.corners[..., 1] >= 0) and np.all(boxes.corners[..., 1] <= H - 1)
+            tol = 1e-6
+            assert np.all(boxes.corners[..., 0] >= -tol) and np.all(boxes.corners[..., 0] <= W - 1 + tol)
+            assert np.all(boxes.corners[..., 1] >= -tol) and np.all(boxes.corners[..., 1] <= H - 1 + tol)
             # inside the crop (the object's bounding box +- 20 px), as the original's rotated-crop test
-            assert np.all(boxes.corners[..., 0] >= x0 - 0.5) and np.all(boxes.corners[..., 0] <= x1 + 0.5)
-            assert np.all(boxes.corners[..., 1] >= y0 - 0.5) and np.all(boxes.corners[..., 1] <= y1 + 0.5)
+            assert np.all(boxes.corners[..., 0] >= x0 - 0.5 - tol) and np.all(boxes.corners[..., 0] <= x1 + 0.5 + tol)
+            assert np.all(boxes.corners[..., 1] >= y0 - 0.5 - tol) and np.all(boxes.corners[..., 1] <= y1 + 0.5 + tol)
             for corners in boxes.corners[::17]:
                 cx, cy, ang, w, h = rectangle_params(corners)
                 assert w == pytest.approx(boxes.width) and h == pytest.approx(boxes.height)

@@ -164,6 +164,9 @@ def _box_sums(integral: np.ndarray, rows: np.ndarray, cols: np.ndarray, h: int, 
             + integral[rows, cols])
 
 
+CORNER_TOLERANCE_PX = 1e-6  # corners exactly on the crop or image border count as inside despite rounding
+
+
 def enumerate_boxes(canvas, profile: SearchProfile, image_shape: tuple[int, int],
                     crop: tuple[int, int, int, int] | None = None) -> list[CandidateBoxes]:
     """Candidate boxes on one `RotatedCanvas` whose `extra['object']` holds the resampled dilated object mask.
@@ -171,36 +174,52 @@ def enumerate_boxes(canvas, profile: SearchProfile, image_shape: tuple[int, int]
     Boxes start at canvas row/column 1, 1 + step, ... (the canvas keeps a one-pixel margin for the normals), and
     are kept when the box covers the dilated mask at least `object_fraction`, its corners lie in the image and,
     when `crop` (x0, y0, x1, y1) is given, inside the crop's pixel extent (the original's corner test against the
-    rotated crop).
+    rotated crop). All sizes are tested at once on the scan grid: a box's corners are its upper-left corner plus
+    offsets that depend only on its size, so the corner tests are per-size bounds on the grid's corner positions.
     """
-    from deepgrasp_ros.core.rectangles import rectangles_inside_image
-
     on_object = (canvas.extra['object'] > 0.5).astype(np.float64)
     integral = np.zeros((on_object.shape[0] + 1, on_object.shape[1] + 1))
     integral[1:, 1:] = on_object.cumsum(0).cumsum(1)
     step = int(profile.scan_step_px)
     image_h, image_w = image_shape
-    out = []
     # widths outermost, so that a canvas computes each width's column pass once for all heights
-    for h, w in sorted(profile.sizes(), key=lambda size: (size[1], size[0])):
-        row_starts = np.arange(1, canvas.height - 1 - h + 1, step)
-        col_starts = np.arange(1, canvas.width - 1 - w + 1, step)
-        if len(row_starts) == 0 or len(col_starts) == 0:
+    sizes = sorted(profile.sizes(), key=lambda size: (size[1], size[0]))
+    hs = np.array([h for h, _ in sizes])
+    ws = np.array([w for _, w in sizes])
+    rows = np.arange(1, canvas.height - 1 - hs.min() + 1, step)
+    cols = np.arange(1, canvas.width - 1 - ws.min() + 1, step)
+    if len(rows) == 0 or len(cols) == 0:
+        return []
+    hh, ww = hs[:, None, None], ws[:, None, None]
+    r, c = rows[None, :, None], cols[None, None, :]
+    fits = (r + hh <= canvas.height - 1) & (c + ww <= canvas.width - 1)        # (S, n_r, n_c)
+    r_end = np.minimum(r + hh, canvas.height)
+    c_end = np.minimum(c + ww, canvas.width)
+    covered = integral[r_end, c_end] - integral[r, c_end] - integral[r_end, c] + integral[r, c]
+    keep = fits & (covered >= profile.object_fraction * hh * ww - 1e-9)
+    # corner bounds: p1 of every grid box, and per size the extreme offsets of the four corners from p1
+    p1x = canvas.origin[0] + (cols[None, :] - 0.5) * canvas.u[0] + (rows[:, None] - 0.5) * canvas.v[0]
+    p1y = canvas.origin[1] + (cols[None, :] - 0.5) * canvas.u[1] + (rows[:, None] - 0.5) * canvas.v[1]
+    offsets = np.stack([np.zeros(len(sizes)), ws * canvas.u[0], ws * canvas.u[0] + hs * canvas.v[0],
+                        hs * canvas.v[0]]), np.stack([np.zeros(len(sizes)), ws * canvas.u[1],
+                                                       ws * canvas.u[1] + hs * canvas.v[1], hs * canvas.v[1]])
+    lo_x, hi_x, lo_y, hi_y = 0.0, image_w - 1.0, 0.0, image_h - 1.0
+    if crop is not None:
+        x0, y0, x1, y1 = crop
+        lo_x, hi_x = max(lo_x, x0 - 0.5), min(hi_x, x1 + 0.5)
+        lo_y, hi_y = max(lo_y, y0 - 0.5), min(hi_y, y1 + 0.5)
+    tol = CORNER_TOLERANCE_PX
+    keep &= (p1x[None] + offsets[0].min(axis=0)[:, None, None] >= lo_x - tol)
+    keep &= (p1x[None] + offsets[0].max(axis=0)[:, None, None] <= hi_x + tol)
+    keep &= (p1y[None] + offsets[1].min(axis=0)[:, None, None] >= lo_y - tol)
+    keep &= (p1y[None] + offsets[1].max(axis=0)[:, None, None] <= hi_y + tol)
+    out = []
+    for s_index, (h, w) in enumerate(sizes):
+        ri, ci = np.nonzero(keep[s_index])
+        if len(ri) == 0:
             continue
-        rr, cc = np.meshgrid(row_starts, col_starts, indexing='ij')
-        rr, cc = rr.ravel(), cc.ravel()
-        keep = _box_sums(integral, rr, cc, h, w) >= profile.object_fraction * h * w - 1e-9
-        rr, cc = rr[keep], cc[keep]
-        if len(rr) == 0:
-            continue
-        corners = canvas.box_corners(rr, cc, h, w)
-        inside = rectangles_inside_image(corners, image_w, image_h)
-        if crop is not None:
-            x0, y0, x1, y1 = crop
-            inside &= np.all((corners[..., 0] >= x0 - 0.5) & (corners[..., 0] <= x1 + 0.5)
-                             & (corners[..., 1] >= y0 - 0.5) & (corners[..., 1] <= y1 + 0.5), axis=1)
-        if inside.any():
-            out.append(CandidateBoxes(h, w, rr[inside], cc[inside], corners[inside], col_starts))
+        rr, cc = rows[ri], cols[ci]
+        out.append(CandidateBoxes(h, w, rr, cc, canvas.box_corners(rr, cc, h, w), cols))
     # each width's column pass only for the columns its boxes use (every height of that width shares it)
     for width in {b.width for b in out}:
         same = [b for b in out if b.width == width]
