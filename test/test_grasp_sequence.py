@@ -117,6 +117,9 @@ def test_refusals_have_reasons_and_do_not_move(setup, case, code):
         target.rotation = DOWN @ np.diag([-1.0, 1.0, -1.0])
     elif case == 'nan':
         target.position[0] = np.nan
+    if case == 'upwards':   # only refused when the approach is used as it is (the paper's surface normal)
+        profile = dataclasses.replace(profile, sequence=dataclasses.replace(profile.sequence,
+                                                                            max_approach_tilt_deg=90.0))
     arm = KinematicArm(robot, home)
     result = GraspSequence(robot, profile).run(target, arm, now_s=now)
     assert not result.success and result.stage == 'refused'

@@ -191,7 +191,9 @@ class GraspSequence:
         if position[2] < self.table_height - 0.01:
             raise GraspRefused('below_table', f'the grasp point is {100 * (self.table_height - position[2]):.1f} cm '
                                f'below the table top (z {position[2]:.3f} m < {self.table_height:.3f} m)')
-        if rotation[2, 0] > 0.0:
+        if rotation[2, 0] > 0.0 and self.settings.max_approach_tilt_deg >= 90.0:
+            # with a tilt limit the approach is turned towards vertical anyway; used as it is, it would come from
+            # under the table
             raise GraspRefused('approach_from_below', 'the approach direction points upwards (from under the table)')
 
     def plan(self, target: GraspTarget, q_current, now_s: float | None = None) -> GraspPlan:
