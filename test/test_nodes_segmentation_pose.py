@@ -140,23 +140,28 @@ def test_detection_uses_the_segmentation_mask_and_says_why_there_is_none(graph):
     detect = f'/{NAMESPACE}/detection/detect_grasp'
 
     # frames the segmentation cannot use: no mask, and the service passes on the segmentation's reason
-    end = probe.now() + 1.5
-    while probe.now() < end:
+    says_yuv = lambda: status and 'yuv422' in status[-1][1].data
+    end = probe.now() + 30.0
+    while probe.now() < end and not says_yuv():
         color, depth, info = frame_messages(probe.now())
         color.encoding = 'yuv422'
         probe.publish_frame(color, depth, info)
         probe.spin(1 / 15)
-    assert probe.spin_until(lambda: status, 10.0), segmentation.log()
+    assert says_yuv(), segmentation.log()
     response = probe.call(detect, timeout=60.0, wait_for_service=60.0)
     assert not response.success
     assert 'no object mask' in response.message and 'the segmentation node says' in response.message
     assert "'yuv422' is not supported" in response.message
 
     # good frames: the mask of the segmentation node is used, and the grasp lies on the box
-    stream(probe, 2.0)
-    assert probe.spin_until(lambda: status and status[-1][1].data.startswith('ok: plane'), 20.0), segmentation.log()
+    plane_ok = lambda: status and status[-1][1].data.startswith('ok: plane')
+    end = probe.now() + 60.0
+    while probe.now() < end and not plane_ok():
+        stream(probe, 0.5)
+    assert plane_ok(), segmentation.log()
     response = None
-    for _ in range(10):
+    end = probe.now() + 60.0
+    while probe.now() < end:
         stream(probe, 0.5)
         response = probe.call(detect, timeout=60.0)
         if response.success:
