@@ -3,12 +3,10 @@ from __future__ import annotations
 
 import json
 
-import numpy as np
 import pytest
 
 from deepgrasp_ros.cli import main
-from deepgrasp_ros.commands.demo import control_rectangle, object_family
-from deepgrasp_ros.core.rectangles import rectangle_params
+from deepgrasp_ros.commands.demo import object_family
 
 
 def test_demo_runs_trials_and_writes_the_contract_json(tmp_path, capsys):
@@ -43,15 +41,6 @@ def test_demo_bad_arguments_are_one_line_errors(argv, message, capsys):
     assert main(['demo', '--objects', 'train'] + argv) == 2
     error = capsys.readouterr().err
     assert message in error and 'Traceback' not in error
-
-
-def test_control_rectangle_closes_across_the_principal_axis():
-    mask = np.zeros((200, 300), dtype=bool)
-    mask[90:110, 50:250] = True                     # a long bar along x
-    cx, cy, angle, width, height = rectangle_params(control_rectangle(mask, 80, 30))
-    assert (cx, cy) == pytest.approx((149.5, 99.5))
-    assert abs(np.cos(angle)) < 1e-6                 # closing direction vertical: across the bar
-    assert (width, height) == pytest.approx((80, 30))
 
 
 def test_object_families():

@@ -75,22 +75,6 @@ def object_family(extents_m: np.ndarray) -> str:
     return 'compact'
 
 
-def control_rectangle(object_mask: np.ndarray, width_px: float, height_px: float) -> np.ndarray:
-    """The paper's control: a fixed-size rectangle at the object's centroid, the gripper plates parallel to the
-    object's principal axis (so the closing direction runs across it)."""
-    from deepgrasp_ros.core.rectangles import rectangle_corners
-    rows, cols = np.nonzero(object_mask)
-    if len(rows) < 3:
-        raise InputError('control baseline: the object mask has fewer than 3 pixels')
-    points = np.column_stack([cols, rows]).astype(float)
-    centre = points.mean(axis=0)
-    covariance = np.cov((points - centre).T)
-    _, vectors = np.linalg.eigh(covariance)
-    principal = vectors[:, -1]
-    closing_angle = math.atan2(principal[1], principal[0]) + math.pi / 2.0
-    return rectangle_corners(centre[0], centre[1], closing_angle, width_px, height_px)
-
-
 @dataclass
 class Attempt:
     """One method's grasp on one scene."""
@@ -213,6 +197,7 @@ class DemoRunner:
                 result.detect_ms = round((time.perf_counter() - start) * 1e3, 1)
                 candidates = list(zip(detection.rectangles, [float(s) for s in detection.scores]))
             else:
+                from deepgrasp_ros.core.detection_metrics import control_rectangle
                 candidates = [(control_rectangle(mask, *self.control_size), None)]
         except InputError as error:
             result.stage, result.reason = 'detection', str(error)
