@@ -48,3 +48,17 @@ def test_object_families():
     assert object_family([0.03, 0.03, 0.12]) == 'long'
     assert object_family([0.07, 0.08, 0.09]) == 'bulky'
     assert object_family([0.03, 0.04, 0.05]) == 'compact'
+
+
+@pytest.mark.slow
+@pytest.mark.ros
+def test_demo_through_the_node_graph(tmp_path):
+    """The learned grasp through fake camera -> segmentation -> detection -> grasp pose -> executor -> fake robot."""
+    out = tmp_path / 'graph.json'
+    assert main(['demo', '--robot', 'baxter_thin', '--trials', '1', '--objects', 'train', '--mode', 'chance',
+                 '--graph', '--no-baseline', '--seed', '2', '--max-scene-attempts', '20', '--json', str(out)]) == 0
+    result = json.loads(out.read_text())
+    assert result['pipeline'] == 'graph' and result['trials'] == 1
+    attempt = result['trial_log'][0]['learned']
+    assert attempt['lifted'] or attempt['reason']
+    assert attempt['stage'] != 'detection', attempt['reason']   # the graph delivered a detection to the executor
