@@ -73,7 +73,8 @@ baxter_wide: &baxter_profile
     table_clearance_m: 0.005
     # Deliberate difference from the paper (which approached along the surface normal at the rectangle centre):
     # the approach is turned to straight down. In the simulator the normal-based approach lifted 2 of 10 test
-    # objects with the PR2 and the top-down one 10 of 10 (same scenes, same detections); 90 = the paper's normal.
+    # objects with the PR2 and the top-down one 10 of 10 (same scenes and detections of a development model);
+    # 90 = the paper's normal.
     max_approach_tilt_deg: 0.0
   topics:
     arm_command: arm/joint_trajectory
@@ -135,7 +136,8 @@ pr2:
     table_clearance_m: 0.005
     # Deliberate difference from the paper (which approached along the surface normal at the rectangle centre):
     # the approach is turned to straight down. In the simulator the normal-based approach lifted 2 of 10 test
-    # objects with the PR2 and the top-down one 10 of 10 (same scenes, same detections); 90 = the paper's normal.
+    # objects with the PR2 and the top-down one 10 of 10 (same scenes and detections of a development model);
+    # 90 = the paper's normal.
     max_approach_tilt_deg: 0.0
   topics:
     arm_command: arm/joint_trajectory
