@@ -19,8 +19,9 @@ pytestmark = pytest.mark.ros
 from geometry_msgs.msg import PoseStamped  # noqa: E402
 
 from deepgrasp_ros.nodes import common  # noqa: E402
-from test_nodes_graph import (FIXTURE_BAG, NAMESPACE, GraphProbe, NodeProcess,  # noqa: E402
-                              deepgrasp_command)
+from deepgrasp_ros.ros_env import loopback_environment, random_domain_id  # noqa: E402
+from test_nodes_graph import FIXTURE_BAG, GraphProbe, NodeProcess, deepgrasp_command  # noqa: E402
+from test_nodes_graph import SUITE_NAMESPACE as NAMESPACE  # noqa: E402
 
 DETECT = f'/{NAMESPACE}/detection/detect_grasp'
 # extra node arguments for a run against another model, e.g. DEEPGRASP_E2E_ROS_ARGS="-p model:=/path/to/model"
@@ -66,14 +67,17 @@ def check_grasp_result(probe: GraphProbe, response, expected_frame: str) -> dict
 
 @pytest.fixture
 def suite_factory(tmp_path):
+    """Starts `deepgrasp run` on a DDS domain of its own; returns (suite process, probe on that domain)."""
     started = []
 
-    def start(*arguments: str) -> NodeProcess:
+    def start(*arguments: str):
         if EXTRA_ROS_ARGS:
             arguments = (*arguments, '--ros-args', *EXTRA_ROS_ARGS)
-        suite = NodeProcess(deepgrasp_command('run', *arguments), tmp_path / f'suite{len(started)}.log')
+        domain = random_domain_id()
+        suite = NodeProcess(deepgrasp_command('run', *arguments), tmp_path / f'suite{len(started)}.log',
+                            env=loopback_environment(domain_id=domain))
         started.append(suite)
-        return suite
+        return suite, domain
 
     yield start
     for suite in started:
@@ -81,9 +85,9 @@ def suite_factory(tmp_path):
 
 
 def test_bag_source_one_process_per_node(suite_factory):
-    suite = suite_factory('--robot', 'baxter_wide', '--source', f'bag:{FIXTURE_BAG}', '--processes',
-                          '--no-fake-robot')
-    probe = GraphProbe(name='e2e_bag_client')
+    suite, domain = suite_factory('--robot', 'baxter_wide', '--source', f'bag:{FIXTURE_BAG}', '--processes',
+                                  '--no-fake-robot')
+    probe = GraphProbe(NAMESPACE, name='e2e_bag_client', domain_id=domain)
     try:
         response, _ = detect_until_success(probe, suite)
         result = check_grasp_result(probe, response, 'camera_color_optical_frame')
@@ -97,8 +101,8 @@ def test_bag_source_one_process_per_node(suite_factory):
 
 @pytest.mark.slow  # the sim renders in the suite process: about a minute on two busy cores
 def test_sim_source_in_one_process(suite_factory):
-    suite = suite_factory('--robot', 'pr2', '--source', 'sim', '--no-fake-robot', '--rate', '15')
-    probe = GraphProbe(name='e2e_sim_client')
+    suite, domain = suite_factory('--robot', 'pr2', '--source', 'sim', '--no-fake-robot', '--rate', '15')
+    probe = GraphProbe(NAMESPACE, name='e2e_sim_client', domain_id=domain)
     try:
         response, _ = detect_until_success(probe, suite)
         result = check_grasp_result(probe, response, 'camera_color_optical_frame')

@@ -101,7 +101,8 @@ def test_record_then_replay_the_bag(cornell_folder, tmp_path, processes):
     bag = tmp_path / 'frames.bag'
     summary = tmp_path / 'record.json'
     recorded = subprocess.run(deepgrasp_command('record', '--out', str(bag), '--duration', '60', '--max-frames',
-                                                '3', '--storage', 'sqlite3', '--json', str(summary)),
+                                                '3', '--storage', 'sqlite3', '--namespace', NAMESPACE,
+                                                '--json', str(summary)),
                               env=loopback_environment(), capture_output=True, text=True, timeout=120)
     assert recorded.returncode == 0, recorded.stderr + camera.log()
     camera.kill()

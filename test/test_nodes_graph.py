@@ -34,7 +34,10 @@ from deepgrasp_ros.ros_env import loopback_environment  # noqa: E402
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 FIXTURE_BAG = REPO_ROOT / 'test' / 'fixtures' / 'sim_camera.bag'
-NAMESPACE = 'deepgrasp'
+# node-level tests run under a namespace of their own, so that other test sessions on this machine that happen to
+# share the DDS domain cannot cross-talk; the e2e tests use the suite's real namespace on a domain of their own
+NAMESPACE = f'deepgrasp_test{os.getpid()}'
+SUITE_NAMESPACE = 'deepgrasp'
 
 
 # ------------------------------------------------------------------------------------------------ processes
@@ -126,9 +129,12 @@ def rss_mb(pid: int) -> float:
 class GraphProbe:
     """The test's own node: publishes camera frames, calls services, records the result topics with arrival times."""
 
-    def __init__(self, namespace: str = NAMESPACE, name: str = 'probe'):
+    def __init__(self, namespace: str = NAMESPACE, name: str = 'probe', domain_id: int | None = None):
         self.context = rclpy.Context()
-        rclpy.init(context=self.context)
+        if domain_id is None:
+            rclpy.init(context=self.context)
+        else:
+            rclpy.init(context=self.context, domain_id=domain_id)
         self.node = Node(name, namespace=namespace, context=self.context)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)

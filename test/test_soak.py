@@ -44,15 +44,19 @@ def soak(seconds: float, source: str, log_dir: Path, background: bool = False, p
     from geometry_msgs.msg import PoseStamped
 
     from deepgrasp_ros.nodes import common
-    from test_nodes_graph import NAMESPACE, GraphProbe, NodeProcess, deepgrasp_command, rss_mb
+    from deepgrasp_ros.ros_env import loopback_environment, random_domain_id
+    from test_nodes_graph import SUITE_NAMESPACE as NAMESPACE
+    from test_nodes_graph import GraphProbe, NodeProcess, deepgrasp_command, rss_mb
 
     arguments = ['--robot', 'baxter_wide', '--source', source, '--no-fake-robot', '--rate', '30']
     if processes:
         arguments.append('--processes')
     if ros_args:
         arguments += ['--ros-args', *ros_args]
-    suite = NodeProcess(deepgrasp_command('run', *arguments), log_dir / 'soak_suite.log')
-    probe = GraphProbe(name='soak_client')
+    domain = random_domain_id()  # a domain of its own: other sessions' nodes under /deepgrasp cannot answer
+    suite = NodeProcess(deepgrasp_command('run', *arguments), log_dir / 'soak_suite.log',
+                        env=loopback_environment(domain_id=domain))
+    probe = GraphProbe(NAMESPACE, name='soak_client', domain_id=domain)
     detect = f'/{NAMESPACE}/detection/detect_grasp'
     poses = probe.listen(f'/{NAMESPACE}/grasp/pose', PoseStamped)
     calls, latencies, reasons, memory = [], [], {}, []
