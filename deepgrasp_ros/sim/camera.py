@@ -11,21 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-try:  # the shared intrinsics type (contracts.md section B)
-    from deepgrasp_ros.core.rgbd import CameraIntrinsics
-except ImportError:  # pragma: no cover - only before core/rgbd.py exists
-    @dataclass(frozen=True)
-    class CameraIntrinsics:  # same fields as core.rgbd.CameraIntrinsics
-        fx: float
-        fy: float
-        cx: float
-        cy: float
-        width: int
-        height: int
-
-        def as_dict(self) -> dict:
-            return {'fx': self.fx, 'fy': self.fy, 'cx': self.cx, 'cy': self.cy,
-                    'width': self.width, 'height': self.height}
+from deepgrasp_ros.core.rgbd import CameraIntrinsics
 
 NEAR_M = 0.05
 FAR_M = 4.0
