@@ -51,6 +51,11 @@ _EXPORTS = {
     'evaluate_detection_modes': 'detection_metrics',
     'ControlDetector': 'detection_metrics',
     'detection_table': 'detection_metrics',
+    'load_model': 'networks',
+    'save_model': 'networks',
+    'TwoStageModel': 'networks',
+    'GraspNetwork': 'networks',
+    'Preprocessor': 'preprocessing',
     'GraspDetector': 'detector',
     'load_detector': 'detector',
 }
