@@ -238,12 +238,12 @@ DETECT = f'/{NAMESPACE}/detection/detect_grasp'
 def detection_graph(tmp_path_factory):
     """A detection node process and a probe; always killed.
 
-    Overrides by `--ros-args -p`: it segments by itself, refuses frames older than 0.5 s, and runs the chance
+    Overrides by `--ros-args -p`: it segments by itself, refuses frames older than 1 s, and runs the chance
     baseline (these tests are about the node's input handling; the e2e tests run the shipped model).
     """
     log_dir = tmp_path_factory.mktemp('detection_node')
     node = NodeProcess(node_command('deepgrasp_ros.nodes.detection',
-                                    {'use_mask_topic': 'false', 'max_frame_age': '0.5', 'mode': 'chance'}),
+                                    {'use_mask_topic': 'false', 'max_frame_age': '1.0', 'mode': 'chance'}),
                        log_dir / 'detection.log')
     probe = GraphProbe(name='bad_input_probe')
     rectangles = probe.listen(f'/{NAMESPACE}/grasp/rectangle', PolygonStamped)
@@ -256,18 +256,35 @@ def detection_graph(tmp_path_factory):
         node.kill()
 
 
-def refuse(graph, color=None, depth=None, info=None, settle: float = 0.3):
+def refuse(graph, color=None, depth=None, info=None, settle: float = 0.3, expect: str | None = None,
+           restamp: bool = True):
+    """Publish a bad frame, call detect_grasp, check the refusal; returns the message.
+
+    Camera topics are best effort and a busy node may answer before it has taken our frame in: then it speaks of an
+    older frame. So up to four attempts (re-stamped to now unless the test is about the stamp) until the message
+    contains `expect`; every attempt must be a refusal that publishes nothing.
+    """
     node, probe, rectangles = graph
-    before = len(rectangles)
-    probe.publish_frame(color, depth, info)
-    probe.spin(settle)
-    response = probe.call(DETECT, timeout=30.0)
-    assert response is not None, f'no answer from detect_grasp:\n{node.log()}'
-    assert node.alive(), f'detection node died:\n{node.log()}'
-    probe.spin(0.2)
-    assert len(rectangles) == before, 'a rectangle was published for a refused frame'
-    assert not response.success, response.message
-    return response.message
+    message = ''
+    for _ in range(4):
+        if restamp:
+            stamp = probe.node.get_clock().now().to_msg()
+            for msg in (color, depth, info):
+                if msg is not None:
+                    msg.header.stamp = stamp
+        before = len(rectangles)
+        probe.publish_frame(color, depth, info)
+        probe.spin(settle)
+        response = probe.call(DETECT, timeout=30.0)
+        assert response is not None, f'no answer from detect_grasp:\n{node.log()}'
+        assert node.alive(), f'detection node died:\n{node.log()}'
+        probe.spin(0.2)
+        assert len(rectangles) == before, 'a rectangle was published for a refused frame'
+        assert not response.success, response.message
+        message = response.message
+        if expect is None or expect in message:
+            break
+    return message
 
 
 def test_no_frame_at_all_is_refused(detection_graph):
@@ -277,15 +294,16 @@ def test_no_frame_at_all_is_refused(detection_graph):
 
 def test_no_camera_info_yet(detection_graph):
     color, depth, _ = frame_messages(detection_graph[1].now())
-    message = refuse(detection_graph, color, depth, None)
+    message = refuse(detection_graph, color, depth, None, expect='no camera info')
     assert message == f'no camera info on /{NAMESPACE}/color/camera_info received yet'
 
 
 def test_unsupported_color_encoding(detection_graph):
     color, depth, info = frame_messages(detection_graph[1].now())
     color.encoding = 'yuv422'
-    message = refuse(detection_graph, color, depth, info)
-    assert "encoding 'yuv422' is not supported; publish rgb8 or bgr8" in message
+    expected = "encoding 'yuv422' is not supported; publish rgb8 or bgr8"
+    message = refuse(detection_graph, color, depth, info, expect=expected)
+    assert expected in message
 
 
 def test_color_and_depth_of_different_sizes(detection_graph):
@@ -293,27 +311,30 @@ def test_color_and_depth_of_different_sizes(detection_graph):
     color, _, info = frame_messages(stamp)
     _, depth, _ = frame_messages(stamp, color=np.zeros((240, 320, 3), np.uint8),
                                  depth=np.full((240, 320), 0.8, np.float32))
-    message = refuse(detection_graph, color, depth, info)
-    assert 'color 640x480 and depth 320x240 differ in size' in message
+    expected = 'color 640x480 and depth 320x240 differ in size'
+    message = refuse(detection_graph, color, depth, info, expect=expected)
+    assert expected in message
 
 
 def test_all_nan_depth(detection_graph):
     color, depth, info = frame_messages(detection_graph[1].now(), depth=np.full((480, 640), np.nan, np.float32))
-    message = refuse(detection_graph, color, depth, info)
-    assert 'no usable depth (0.0% valid pixels' in message
+    expected = 'no usable depth (0.0% valid pixels'
+    message = refuse(detection_graph, color, depth, info, expect=expected)
+    assert expected in message
 
 
 def test_truncated_image_message(detection_graph):
     color, depth, info = frame_messages(detection_graph[1].now())
     depth.data = bytes(depth.data)[:5000]
-    message = refuse(detection_graph, color, depth, info)
-    assert 'truncated: 5000 bytes of data, expected 1228800' in message
+    expected = 'truncated: 5000 bytes of data, expected 1228800'
+    message = refuse(detection_graph, color, depth, info, expect=expected)
+    assert expected in message
 
 
 def test_stale_frame_and_the_max_frame_age_override(detection_graph):
     color, depth, info = frame_messages(detection_graph[1].now() - 3.0)
-    message = refuse(detection_graph, color, depth, info)
-    assert message.startswith('stale frame') and '(max_frame_age 0.50 s)' in message
+    message = refuse(detection_graph, color, depth, info, restamp=False)
+    assert message.startswith('stale frame') and '(max_frame_age 1.00 s)' in message
 
 
 def test_after_bad_input_a_good_frame_gives_a_grasp(detection_graph):

@@ -49,7 +49,8 @@ def stream(probe, seconds, **frame_kwargs):
 
 def test_segmentation_masks_the_box_and_refuses_bad_frames(graph):
     start, probe = graph
-    node = start('deepgrasp_ros.nodes.segmentation', {'rate': 5.0})
+    # max_frame_age generous: a slow table-plane fit on a busy machine must not turn bad frames into stale ones
+    node = start('deepgrasp_ros.nodes.segmentation', {'rate': 5.0, 'max_frame_age': 5.0})
     masks = probe.listen(f'/{NAMESPACE}/objects/mask', Image)
     assert probe.wait_for_subscribers(60.0), node.log()
 

@@ -61,8 +61,11 @@ class Graph:
         self.context = rclpy.Context()
         rclpy.init(context=self.context)
         overrides = common.parameter_overrides({'robot': profile_name})
+        # real-time physics falls behind on a busy machine: wait long for the arm (never a wall-clock assert)
+        executor_overrides = common.parameter_overrides({'robot': profile_name, 'trajectory_timeout': 120.0,
+                                                         'gripper_timeout': 30.0})
         self.fake = FakeRobotNode(world=world, context=self.context, parameter_overrides=overrides)
-        self.executor_node = ArmExecutorNode(context=self.context, parameter_overrides=overrides)
+        self.executor_node = ArmExecutorNode(context=self.context, parameter_overrides=executor_overrides)
         self.client_node = rclpy.create_node('test_client', context=self.context)
         self.executor = MultiThreadedExecutor(num_threads=4, context=self.context)
         for node in (self.fake, self.executor_node, self.client_node):
@@ -70,7 +73,7 @@ class Graph:
         self.thread = threading.Thread(target=self.executor.spin, daemon=True)
         self.thread.start()
 
-    def call_execute(self, timeout_s=120.0):
+    def call_execute(self, timeout_s=600.0):
         client = self.client_node.create_client(Trigger, '/executor/execute_grasp')
         assert client.wait_for_service(timeout_sec=20.0)
         future = client.call_async(Trigger.Request())
