@@ -11,11 +11,11 @@ Success test (the paper's): approach along the approach axis from 10 cm before t
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
+from deepgrasp_ros.core.transforms import quaternion_from_matrix
 from deepgrasp_ros.errors import InputError
 from deepgrasp_ros.sim.scene import PHYSICS_HZ
 
@@ -50,23 +50,8 @@ def gripper_spec(setting: str | GripperSpec) -> GripperSpec:
 
 
 def quaternion_from_rotation(rotation: np.ndarray) -> list[float]:
-    """(x, y, z, w) quaternion of a rotation matrix."""
-    m = np.asarray(rotation, dtype=np.float64)
-    trace = m[0, 0] + m[1, 1] + m[2, 2]
-    if trace > 0:
-        s = 0.5 / math.sqrt(trace + 1.0)
-        q = [(m[2, 1] - m[1, 2]) * s, (m[0, 2] - m[2, 0]) * s, (m[1, 0] - m[0, 1]) * s, 0.25 / s]
-    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
-        q = [0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s]
-    elif m[1, 1] > m[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
-        q = [(m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s]
-    else:
-        s = 2.0 * math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
-        q = [(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s]
-    q = np.asarray(q)
-    return (q / np.linalg.norm(q)).tolist()
+    """(x, y, z, w) quaternion of a rotation matrix, as the list pybullet takes (core.transforms does the maths)."""
+    return quaternion_from_matrix(rotation).tolist()
 
 
 class ParallelJawGripper:
