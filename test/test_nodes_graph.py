@@ -333,7 +333,7 @@ def test_truncated_image_message(detection_graph):
 
 def test_stale_frame_and_the_max_frame_age_override(detection_graph):
     color, depth, info = frame_messages(detection_graph[1].now() - 3.0)
-    message = refuse(detection_graph, color, depth, info, restamp=False)
+    message = refuse(detection_graph, color, depth, info, expect='stale frame', restamp=False)
     assert message.startswith('stale frame') and '(max_frame_age 1.00 s)' in message
 
 
@@ -341,11 +341,15 @@ def test_after_bad_input_a_good_frame_gives_a_grasp(detection_graph):
     node, probe, rectangles = detection_graph
     debug = probe.listen(f'/{NAMESPACE}/detection/debug_image', Image, common.DEBUG_QOS)
     probe.spin(1.0)  # the debug image is drawn only while someone subscribes
-    color, depth, info = frame_messages(probe.now())
-    probe.publish_frame(color, depth, info)
-    probe.spin(0.3)
-    response = probe.call(DETECT, timeout=60.0)
-    assert response is not None and node.alive(), node.log()
+    # best effort: a busy node may miss the one good frame and still hold a bad one, so up to three fresh frames
+    for _ in range(3):
+        color, depth, info = frame_messages(probe.now())
+        probe.publish_frame(color, depth, info)
+        probe.spin(0.3)
+        response = probe.call(DETECT, timeout=60.0)
+        assert response is not None and node.alive(), node.log()
+        if response.success:
+            break
     assert response.success, response.message
     result = json.loads(response.message)
     assert '\n' not in response.message

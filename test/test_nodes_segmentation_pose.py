@@ -36,15 +36,46 @@ def graph(tmp_path):
             process.kill()
 
 
-def stream(probe, seconds, **frame_kwargs):
-    """Publish fresh frames at about 15 Hz for `seconds`; returns the last info message."""
+def stream(probe, seconds, sent: list | None = None, **frame_kwargs):
+    """Publish fresh frames at about 15 Hz for `seconds`; returns the last info message (all of them in `sent`)."""
     info = None
     end = probe.now() + seconds
     while probe.now() < end:
         color, depth, info = frame_messages(probe.now(), **frame_kwargs)
         probe.publish_frame(color, depth, info)
+        if sent is not None:
+            sent.append(info)
         probe.spin(1 / 15)
     return info
+
+
+def refused_capture(probe, node, status, expect: str, encoding: str | None = None, **frame_kwargs) -> str:
+    """Stream bad frames until the node's status says `expect`, then call capture_background; returns its message.
+
+    Camera topics are best effort and a busy node drops frames: calling the capture before the node has taken the
+    bad frames in would capture the older good ones. The status topic says when it has; every answer must then be
+    a refusal (up to three calls, streaming on in between, until the message names the reason).
+    """
+    says = lambda: status and expect in status[-1][1].data
+    message = ''
+    for _ in range(3):
+        end = probe.now() + 30.0
+        first = True
+        while first or (probe.now() < end and not says()):
+            first = False
+            color, depth, info = frame_messages(probe.now(), **frame_kwargs)
+            if encoding is not None:
+                color.encoding = encoding
+            probe.publish_frame(color, depth, info)
+            probe.spin(1 / 15)
+        assert says(), node.log()
+        assert node.alive(), node.log()
+        response = probe.call(CAPTURE)
+        assert response is not None and not response.success, (response and response.message, node.log())
+        message = response.message
+        if expect in message:
+            break
+    return message
 
 
 def test_segmentation_masks_the_box_and_refuses_bad_frames(graph):
@@ -52,6 +83,7 @@ def test_segmentation_masks_the_box_and_refuses_bad_frames(graph):
     # max_frame_age generous: a slow table-plane fit on a busy machine must not turn bad frames into stale ones
     node = start('deepgrasp_ros.nodes.segmentation', {'rate': 5.0, 'max_frame_age': 5.0})
     masks = probe.listen(f'/{NAMESPACE}/objects/mask', Image)
+    status = probe.listen(f'/{NAMESPACE}/objects/status', String)
     assert probe.wait_for_subscribers(60.0), node.log()
 
     # plane fit (no background yet): the box in the middle is object 1, the table is 0
@@ -64,24 +96,14 @@ def test_segmentation_masks_the_box_and_refuses_bad_frames(graph):
 
     # an unsupported colour encoding: nothing published, the node keeps running, capture says why
     first_bad = probe.now()
-    end = first_bad + 1.0
-    while probe.now() < end:
-        color, depth, info = frame_messages(probe.now())
-        color.encoding = 'mono16'
-        probe.publish_frame(color, depth, info)
-        probe.spin(1 / 15)
-    probe.spin(0.5)
-    assert node.alive(), node.log()
+    message = refused_capture(probe, node, status, "encoding 'mono16' is not supported", encoding='mono16')
+    assert "encoding 'mono16' is not supported" in message
     assert all(common.stamp_to_seconds(m.header.stamp) < first_bad for _, m in masks), 'mask of a bad frame'
-    response = probe.call(CAPTURE)
-    assert response is not None and not response.success
-    assert "encoding 'mono16' is not supported" in response.message
 
     # all-NaN depth: refused the same way
     first_bad = probe.now()
-    stream(probe, 0.5, depth=np.full((480, 640), np.nan, np.float32))
-    response = probe.call(CAPTURE)
-    assert not response.success and 'no usable depth' in response.message
+    message = refused_capture(probe, node, status, 'no usable depth', depth=np.full((480, 640), np.nan, np.float32))
+    assert 'no usable depth' in message
     assert all(common.stamp_to_seconds(m.header.stamp) < first_bad for _, m in masks), 'mask of a bad frame'
 
     # an empty table as background, then the box again: segmented by background subtraction
@@ -110,7 +132,8 @@ def test_grasp_pose_uses_the_depth_of_the_rectangle_stamp(graph):
     assert probe.wait_for_subscribers(60.0, streams=('depth', 'info')), node.log()
     assert probe.spin_until(lambda: rectangles.get_subscription_count() > 0, 30.0)
 
-    info = stream(probe, 1.0)
+    infos = []
+    stream(probe, 1.0, sent=infos)
     corners = rectangle_corners(320.0, 240.0, 0.0, 60.0, 20.0)  # across the box's short side
 
     # a rectangle whose stamp matches no depth frame: refused, nothing published
@@ -119,8 +142,13 @@ def test_grasp_pose_uses_the_depth_of_the_rectangle_stamp(graph):
     probe.spin(1.0)
     assert not poses and node.alive(), node.log()
 
-    rectangles.publish(common.polygon_stamped(corners, info.header))
-    assert probe.spin_until(lambda: poses and pre_grasps and base_poses, 10.0), node.log()
+    # camera topics are best effort: a busy node may have missed one frame, so offer the stamps of the last few
+    # frames (newest first) until one is found in its depth buffer; the pose must carry exactly that stamp
+    for info in reversed(infos[-6:]):
+        rectangles.publish(common.polygon_stamped(corners, info.header))
+        if probe.spin_until(lambda: poses and pre_grasps and base_poses, 5.0):
+            break
+    assert poses and pre_grasps and base_poses, node.log()
     pose, pre_grasp, base = poses[-1][1], pre_grasps[-1][1], base_poses[-1][1]
     assert pose.header.stamp == info.header.stamp and pose.header.frame_id == 'camera_optical'
     assert pre_grasp.header.stamp == info.header.stamp

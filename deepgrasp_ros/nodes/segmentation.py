@@ -111,7 +111,11 @@ class SegmentationNode(Node):
         return response
 
     def capture_background(self) -> str:
-        """Store the newest `background_frames` synchronised frames as the empty-table background."""
+        """Store the newest `background_frames` synchronised frames as the empty-table background.
+
+        Frames are taken newest first and the run stops at the first unusable one: a frame older than a bad frame
+        may show another scene, and a background from stale frames would silently segment the wrong table.
+        """
         from deepgrasp_ros.core.segmentation import BackgroundModel
 
         newest = self.inputs.newest_messages(max_age_s=self.settings['max_frame_age'])
@@ -122,8 +126,8 @@ class SegmentationNode(Node):
                 matched = self.inputs.messages_at(stamp)
                 frame = common.decode_frame(matched, self.settings['min_valid_depth'], self.inputs.topics)
             except InputError as error:
-                errors.append(str(error))  # an unusable older frame: use the others
-                continue
+                errors.append(str(error))
+                break
             model.add(frame.color, frame.depth)
             used += 1
         if used == 0:
