@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import argparse
 
+from deepgrasp_ros.commands.common_options import add_dataset_run_options, apply_threads
+
 HELP = 'evaluate a model on a dataset, or cross-validate the training recipe (paper Tables I-III)'
 DESCRIPTION = """\
 Two modes (DESIGN.md section 8):
@@ -43,13 +45,7 @@ def register(subparsers) -> None:
     parser.add_argument('--seed', type=int, default=0, help='seed for folds, validation split, initialisation')
     parser.add_argument('--profile', default='dataset', help='detection search profile (config/detector.yaml)')
     parser.add_argument('--no-detection', action='store_true', help='model mode: recognition only')
-    parser.add_argument('--max-images', type=int, metavar='N',
-                        help='use only the first N images of the dataset (a reproducible prefix)')
-    parser.add_argument('--cache', metavar='NPZ', help='feature cache file (read if present, else written)')
-    parser.add_argument('--threads', type=int, metavar='N',
-                        help='torch CPU threads (default: torch\'s choice; 1 is faster on a loaded shared machine)')
-    parser.add_argument('--no-progress', action='store_true', help='no progress bars')
-    parser.add_argument('--json', metavar='PATH', help='write the results as JSON')
+    add_dataset_run_options(parser, json_help='write the results as JSON')
     parser.add_argument('--markdown', metavar='PATH', help='also write the Markdown tables to this file')
     parser.set_defaults(func=run)
 
@@ -88,11 +84,7 @@ def run(args) -> int:
     from deepgrasp_ros.core.training import VARIANTS, TrainConfig, accuracy
     from deepgrasp_ros.errors import InputError
 
-    if args.threads is not None:
-        if args.threads < 1:
-            raise InputError(f'--threads must be at least 1, got {args.threads}')
-        import torch
-        torch.set_num_threads(args.threads)
+    apply_threads(args.threads)
 
     if (args.model is None) == (args.cv is None):
         raise InputError('give either --model MODEL_DIR|default (evaluate a model) or --cv K (cross-validate)')

@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import argparse
 
+from deepgrasp_ros.commands.common_options import add_dataset_run_options, apply_threads
+
 HELP = 'train both grasp networks (SAE pretraining + fine-tuning) on a dataset and write a model folder'
 DESCRIPTION = """\
 Train the paper's two networks on every labelled rectangle of a Cornell-layout dataset (real Cornell or
@@ -43,13 +45,7 @@ def register(subparsers) -> None:
     parser.add_argument('--precision', choices=('mixed', 'float64'), default='mixed',
                         help='float32 data terms with float64 parameters and penalties (default) or all float64')
     parser.add_argument('--float32-weights', action='store_true', help='store weights as float32 (default float16)')
-    parser.add_argument('--max-images', type=int, metavar='N',
-                        help='use only the first N images of the dataset (a reproducible prefix)')
-    parser.add_argument('--cache', metavar='NPZ', help='feature cache file (read if present, else written)')
-    parser.add_argument('--threads', type=int, metavar='N',
-                        help='torch CPU threads (default: torch\'s choice; 1 is faster on a loaded shared machine)')
-    parser.add_argument('--no-progress', action='store_true', help='no progress bars')
-    parser.add_argument('--json', metavar='PATH', help='write the training report as JSON')
+    add_dataset_run_options(parser, json_help='write the training report as JSON')
     parser.set_defaults(func=run)
 
 
@@ -66,11 +62,7 @@ def run(args) -> int:
     from deepgrasp_ros.core.training import TrainConfig, VARIANTS, train_two_stage
     from deepgrasp_ros.errors import InputError
 
-    if args.threads is not None:
-        if args.threads < 1:
-            raise InputError(f'--threads must be at least 1, got {args.threads}')
-        import torch
-        torch.set_num_threads(args.threads)
+    apply_threads(args.threads)
     from deepgrasp_ros.resources import MODELS_DIR
 
     if args.variant not in VARIANTS:
