@@ -55,8 +55,23 @@ class GraspPoseError(InputError):
         self.reason = reason
 
 
+class GraspAxes:
+    """The named columns of a grasp rotation [approach, closing, plate], for every type that holds one (GraspPose,
+    sim.grasp_frame.GraspFrame): one definition, so that "closing" is the same axis wherever a grasp frame is read."""
+
+    rotation: np.ndarray
+
+    @property
+    def closing(self) -> np.ndarray:
+        return self.rotation[:, 1]
+
+    @property
+    def plate(self) -> np.ndarray:
+        return self.rotation[:, 2]
+
+
 @dataclass(frozen=True)
-class GraspPose:
+class GraspPose(GraspAxes):
     """A parallel-jaw grasp: position and orientation of the grasp frame, the pre-grasp point, the opening.
 
     Frame: the frame of `position` (the camera optical frame as produced; see `transformed`). rotation columns are
@@ -75,14 +90,6 @@ class GraspPose:
     normal_points: int = 0                   # points used by the normal fit
     frame_id: str = 'camera'
     extras: dict = field(default_factory=dict)
-
-    @property
-    def closing(self) -> np.ndarray:
-        return self.rotation[:, 1]
-
-    @property
-    def plate(self) -> np.ndarray:
-        return self.rotation[:, 2]
 
     @property
     def quaternion_xyzw(self) -> np.ndarray:

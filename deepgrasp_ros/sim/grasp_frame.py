@@ -3,7 +3,9 @@
 This is the one interpretation of a rectangle that the oracle judges and the physics gripper executes, so that a
 label means exactly what is executed. It is the pipeline's own conversion, `core.grasp_pose.grasp_pose_from_rectangle`
 (approach against the surface normal, grasp point at the first surface of the central third, closing direction imaged
-along p1->p2, opening and plate length in the grasp plane), moved from the camera optical frame into the world.
+along p1->p2, opening and plate length in the grasp plane), moved from the camera optical frame into the world with GraspPose.transformed; the axis names come from
+core.grasp_pose.GraspAxes. This module adds only what the simulator needs on top: the smaller normal window, the crop
+that makes ~100 calls per image affordable, and None instead of an exception for a rectangle that has no grasp.
 """
 from __future__ import annotations
 
@@ -12,8 +14,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from deepgrasp_ros.core.grasp_pose import GraspPoseError, grasp_pose_from_rectangle
-from deepgrasp_ros.sim.camera import transform_points
+from deepgrasp_ros.core.grasp_pose import GraspAxes, GraspPoseError, grasp_pose_from_rectangle
 
 # Normal fit radius. Deliberately smaller than core.grasp_pose's 1.5 cm default: the simulated objects are a few
 # cm across, and a wider fit mixes in the object's sides and the table, tilting the approach.
@@ -22,24 +23,20 @@ CROP_MARGIN_PX = 44                 # > core.grasp_pose.MAX_NORMAL_RADIUS_PX (40
 
 
 @dataclass
-class GraspFrame:
+class GraspFrame(GraspAxes):
+    """A core GraspPose reduced to what the oracle and the physics gripper read, in world coordinates."""
+
     position: np.ndarray      # (3,) world, the surface point at the rectangle centre
-    rotation: np.ndarray      # (3, 3) world, columns: approach x, closing y, plate z
+    rotation: np.ndarray      # (3, 3) world, columns: approach x, closing y, plate z (closing, plate: GraspAxes)
     width_m: float            # opening asked for by the rectangle
     plate_m: float            # plate length
     depth_m: float            # camera depth at the centre
 
     @property
     def approach(self) -> np.ndarray:
+        # GraspPose stores its approach as a field; here it is derived from the rotation alone, so that a frame
+        # built by hand (oracle.cross_section) cannot carry an approach that disagrees with its rotation
         return self.rotation[:, 0]
-
-    @property
-    def closing(self) -> np.ndarray:
-        return self.rotation[:, 1]
-
-    @property
-    def plate(self) -> np.ndarray:
-        return self.rotation[:, 2]
 
 
 def grasp_frame_from_rectangle(corners, depth: np.ndarray, intrinsics, world_T_camera: np.ndarray
@@ -65,7 +62,6 @@ def grasp_frame_from_rectangle(corners, depth: np.ndarray, intrinsics, world_T_c
                                          normal_radius_m=NORMAL_RADIUS_M)
     except GraspPoseError:
         return None
-    rotation = world_T_camera[:3, :3] @ pose.rotation
-    position = transform_points(world_T_camera, pose.position[None])[0]
-    return GraspFrame(position=position, rotation=rotation, width_m=float(pose.width_m),
+    world = pose.transformed(world_T_camera, frame_id='world')
+    return GraspFrame(position=world.position, rotation=world.rotation, width_m=float(pose.width_m),
                       plate_m=float(pose.height_m), depth_m=float(pose.position[2]))
