@@ -3,9 +3,10 @@
 This is the one interpretation of a rectangle that the oracle judges and the physics gripper executes, so that a
 label means exactly what is executed. It is the pipeline's own conversion, `core.grasp_pose.grasp_pose_from_rectangle`
 (approach against the surface normal, grasp point at the first surface of the central third, closing direction imaged
-along p1->p2, opening and plate length in the grasp plane), moved from the camera optical frame into the world with GraspPose.transformed; the axis names come from
-core.grasp_pose.GraspAxes. This module adds only what the simulator needs on top: the smaller normal window, the crop
-that makes ~100 calls per image affordable, and None instead of an exception for a rectangle that has no grasp.
+along p1->p2, opening and plate length in the grasp plane), moved from the camera optical frame into the world with
+GraspPose.transformed; the axis names come from core.grasp_pose.GraspAxes. This module adds only what the simulator
+needs on top: the smaller normal window, the crop that makes ~100 calls per image affordable, and None instead of an
+exception for a rectangle that has no grasp.
 """
 from __future__ import annotations
 
