@@ -45,14 +45,31 @@ def register(subparsers) -> None:
     parser.add_argument('--seed', type=int, default=0, help='seed for folds, validation split, initialisation')
     parser.add_argument('--profile', default='dataset', help='detection search profile (config/detector.yaml)')
     parser.add_argument('--no-detection', action='store_true', help='model mode: recognition only')
+    parser.add_argument('--no-oracle', action='store_true',
+                        help='simulated datasets: skip the oracle\'s verdict on each top rectangle (by default the '
+                             'scene of every image is rebuilt from pcdNNNNmeta.json and the labelling oracle judges '
+                             'the detected rectangle itself, not only whether it matches a label)')
     add_dataset_run_options(parser, json_help='write the results as JSON')
     parser.add_argument('--markdown', metavar='PATH', help='also write the Markdown tables to this file')
     parser.set_defaults(func=run)
 
 
-def _detection(model_dir, data, numbers, profile: str, progress: bool) -> dict:
+def _oracle_judge(dataset, numbers, wanted: bool):
+    """The simulator's oracle judge when the dataset's images record their scenes (and --no-oracle is not given)."""
+    if not wanted or not numbers:
+        return None
+    first = dataset.load(numbers[0])
+    try:
+        from deepgrasp_ros.sim.rejudge import OracleJudge, is_sim_record
+    except ImportError:   # pybullet missing: the label-based metrics only
+        return None
+    return OracleJudge() if is_sim_record(first.meta) else None
+
+
+def _detection(model_dir, data, numbers, profile: str, progress: bool, oracle: bool = True) -> dict:
     """Detection metrics of the cascade, its two single passes, chance and the control baseline (paper Table III
-    rows), through the detection helper's core/detection_metrics and core/detector."""
+    rows), through the detection helper's core/detection_metrics and core/detector; on simulated datasets also the
+    oracle's verdict on every top rectangle (`oracle_metric`, sim/rejudge.py)."""
     import importlib
     try:
         metrics = importlib.import_module('deepgrasp_ros.core.detection_metrics')
@@ -63,15 +80,21 @@ def _detection(model_dir, data, numbers, profile: str, progress: bool) -> dict:
     from deepgrasp_ros.core.cornell import CornellDataset, iterate_dataset
     dataset = CornellDataset(data)
     detector = detector_module.load_detector(model_dir, profile=profile, mode='cascade')
-    modes = metrics.evaluate_detection_modes(detector, iterate_dataset(dataset, numbers),
-                                             ('cascade', 'single_small', 'single_large', 'chance'),
-                                             progress=progress)
-    modes['control'] = metrics.evaluate_detection(metrics.ControlDetector(), iterate_dataset(dataset, numbers),
-                                                  method='control', progress=progress)
+    judge = _oracle_judge(dataset, list(numbers), oracle)
+    try:
+        modes = metrics.evaluate_detection_modes(detector, iterate_dataset(dataset, numbers),
+                                                 ('cascade', 'single_small', 'single_large', 'chance'),
+                                                 progress=progress, judge=judge)
+        modes['control'] = metrics.evaluate_detection(metrics.ControlDetector(), iterate_dataset(dataset, numbers),
+                                                      method='control', progress=progress, judge=judge)
+    finally:
+        if judge is not None:
+            judge.close()
     best = modes['two_stage']
     return {'rectangle_metric': best.rectangle_metric, 'point_metric': best.point_metric, 'images': best.images,
             'failures': best.failures, 'point_distance_px': best.point_distance_px, 'profile': profile,
-            'modes': {name: evaluation.to_dict() for name, evaluation in modes.items()}}
+            'oracle_metric': best.oracle_metric,
+            'modes': {name: evaluation.to_dict(per_image=True) for name, evaluation in modes.items()}}
 
 
 def run(args) -> int:
@@ -109,13 +132,16 @@ def run(args) -> int:
                        'recognition_accuracy_small': small, 'objects_also_in_training': seen})
         result['detection'] = ({'rectangle_metric': None, 'point_metric': None, 'note': 'disabled (--no-detection)'}
                                if args.no_detection else
-                               _detection(model_dir, data, rects.images, args.profile, progress))
+                               _detection(model_dir, data, rects.images, args.profile, progress,
+                                          oracle=not args.no_oracle))
         det = result['detection']
         print(f'recognition accuracy: large {100 * large:.1f}%, small {100 * small:.1f}% on {len(rects)} rectangles '
               f'of {len(rects.images)} images')
         if det.get('rectangle_metric') is not None:
+            oracle_text = ('' if det.get('oracle_metric') is None else
+                           f", oracle-judged grasps {100 * det['oracle_metric']:.1f}%")
             print(f"detection: rectangle metric {100 * det['rectangle_metric']:.1f}%, "
-                  f"point metric {100 * det['point_metric']:.1f}%")
+                  f"point metric {100 * det['point_metric']:.1f}%{oracle_text}")
         elif det.get('note'):
             print(det['note'])
         if seen:

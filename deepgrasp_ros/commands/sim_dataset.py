@@ -19,7 +19,7 @@ def register(subparsers) -> None:
                     'meshes, test = the reserved random_urdfs 900-999, all = both.',
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument('--out', required=True, help='output folder (must not exist, or be empty)')
-    parser.add_argument('--images', type=int, required=True, help='number of images')
+    parser.add_argument('--images', type=int, help='number of images (required unless --search-samples-only)')
     parser.add_argument('--seed', type=int, default=0, help='random seed (same seed, same dataset)')
     parser.add_argument('--objects', default='train', help='object set: train, test or all')
     parser.add_argument('--objects-per-scene', type=int, default=1, help='objects dropped in each scene')
@@ -31,11 +31,44 @@ def register(subparsers) -> None:
     parser.add_argument('--preview-images', type=int, default=12, help='images in the contact sheet')
     parser.add_argument('--json', metavar='PATH', help='write the summary as JSON')
     parser.add_argument('--no-progress', action='store_true', help='no progress bar')
+    parser.add_argument('--search-samples', type=int, default=0, metavar='K',
+                        help='after writing, also judge random candidates of the detector\'s search space with the '
+                             'oracle (scene rebuilt from pcdNNNNmeta.json) and write every positive and K clear '
+                             'negatives per image to pcdNNNNspos.txt / sneg.txt, for `deepgrasp train '
+                             '--search-samples` (0 = none)')
+    parser.add_argument('--search-samples-only', action='store_true',
+                        help='add the --search-samples K files to the existing simulated dataset --out instead of '
+                             'generating a new one')
+    parser.add_argument('--search-profile', default='dataset',
+                        help='search profile the samples are drawn from (config/detector.yaml)')
     parser.set_defaults(func=run)
+
+
+def _search_samples(args) -> dict:
+    from deepgrasp_ros.sim.search_samples import add_search_samples
+    summary = add_search_samples(args.out, args.search_samples, seed=args.seed, profile=args.search_profile,
+                                 progress=not args.no_progress)
+    print(f'  search samples: {summary["positives"]} positive and {summary["negatives"]} negative rectangles on '
+          f'{summary["images"]} images (profile {summary["profile"]}, {summary["seconds"]:.0f} s)')
+    return summary
 
 
 def run(args) -> int:
     from deepgrasp_ros.sim.dataset_writer import DatasetRecipe, write_dataset
+    if args.search_samples < 0:
+        raise InputError(f'--search-samples must be 0 or more, got {args.search_samples}')
+    if args.search_samples_only:
+        if args.search_samples < 1:
+            raise InputError('--search-samples-only needs --search-samples K (K >= 1)')
+        if not (Path(args.out) / 'dataset.json').is_file():
+            raise InputError(f'{args.out} is not a simulated dataset (no dataset.json); generate one first')
+        summary = _search_samples(args)
+        if args.json:
+            Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+            Path(args.json).write_text(json.dumps(summary, indent=1))
+        return 0
+    if args.images is None:
+        raise InputError('--images N is required (unless --search-samples-only adds samples to a dataset)')
     recipe = DatasetRecipe(images=args.images, seed=args.seed, objects=args.objects,
                            objects_per_scene=args.objects_per_scene, views_per_object=args.views_per_object)
     recipe.validate()
@@ -50,6 +83,8 @@ def run(args) -> int:
           f'{summary["scene_attempts_per_image"]:.2f} drops per image')
     print(f'  {summary["seconds"]:.1f} s, {summary["images_per_second"]:.2f} images/s with {summary["workers"]} '
           f'worker(s)')
+    if args.search_samples:
+        summary['search_samples'] = _search_samples(args)
     if args.preview:
         from deepgrasp_ros.sim.preview import write_preview
         write_preview(args.out, args.preview, count=args.preview_images)

@@ -45,6 +45,11 @@ def register(subparsers) -> None:
     parser.add_argument('--precision', choices=('mixed', 'float64'), default='mixed',
                         help='float32 data terms with float64 parameters and penalties (default) or all float64')
     parser.add_argument('--float32-weights', action='store_true', help='store weights as float32 (default float16)')
+    parser.add_argument('--search-samples', action='store_true',
+                        help='also train on the oracle-judged samples of the detector\'s search space that '
+                             '`deepgrasp sim-dataset --search-samples K` wrote (pcdNNNNspos/sneg.txt; simulated '
+                             'data only; deviation from the paper, whose labels were all human); validation stays '
+                             'on the labelled rectangles')
     add_dataset_run_options(parser, json_help='write the training report as JSON')
     parser.set_defaults(func=run)
 
@@ -73,7 +78,8 @@ def run(args) -> int:
     data = Path(args.data)
     out = Path(args.out).resolve()
     progress = not args.no_progress
-    rects = rec.rectangles_cached(data, args.cache, progress, args.max_images)
+    rects = rec.rectangles_cached(data, args.cache, progress, args.max_images, search_samples=args.search_samples)
+    labelled = rects.labelled_only()
     reserved = rec.reserved_objects(rects.object_ids)
     if reserved and (out == MODELS_DIR.resolve() or MODELS_DIR.resolve() in out.parents):
         raise InputError(f'{data} contains reserved test objects {reserved[:10]} (ids 900..999); the shipped model '
@@ -81,9 +87,9 @@ def run(args) -> int:
     split = args.val_split
     if split == 'object' and any(rects.object_ids.get(n) is None for n in rects.images):
         split = 'image'   # no object ids in this dataset: hold out whole images instead
-    pool, validation = (rec.split_validation(rects, split, args.val_rectangles, args.seed)
+    pool, validation = (rec.split_validation(labelled, split, args.val_rectangles, args.seed)
                         if args.val_rectangles > 0 else (rects.images, []))
-    train, val = rects.take_images(pool), rects.take_images(validation)
+    train, val = rects.take_images(pool), labelled.take_images(validation)
     config = TrainConfig(variant=args.variant, sae_iterations=args.sae_iters, epochs=args.epochs,
                          classifier_epochs=min(5, args.epochs - 1) if args.epochs > 1 else 0,
                          iterations_per_epoch=args.epoch_iters, seed=args.seed, precision=args.precision,
@@ -109,6 +115,9 @@ def run(args) -> int:
         'data': {'folder': str(data.resolve()), 'recipe': recipe, 'images': len(rects.images),
                  'max_images': args.max_images, 'image_numbers': [min(rects.images), max(rects.images)],
                  'rectangles': len(rects), 'positives': int(rects.labels.sum()),
+                 'search_samples': {'used': bool(args.search_samples), 'rectangles': int(rects.search.sum()),
+                                    'positives': int((rects.labels & rects.search).sum()),
+                                    'recipe': recipe.get('search_samples')},
                  'skipped_rectangles': rects.skipped_rectangles,
                  'train_images': len(train.images), 'train_rectangles': len(train),
                  'validation_images': validation, 'validation_rectangles': len(val),

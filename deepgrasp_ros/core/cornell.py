@@ -60,6 +60,10 @@ class CornellSample:
     object_name: str | None = None
     depth_source: str = ''                  # 'tiff' or 'pointcloud'
     image_folder: Path | None = None        # where the image's files are (DIR/NN/ or DIR itself)
+    # simulator only: oracle-judged samples of the detector's search space (pcdNNNNspos.txt / sneg.txt, written by
+    # `deepgrasp sim-dataset --search-samples`; see sim/search_samples.py), not part of the Cornell labels
+    search_positives: list = field(default_factory=list)
+    search_negatives: list = field(default_factory=list)
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -297,6 +301,10 @@ class CornellDataset:
                              f'{stem}r.png is {color.shape[1]}x{color.shape[0]}; they must be registered')
         positives, skipped_pos = read_rectangles(image_folder / f'{stem}cpos.txt')
         negatives, skipped_neg = read_rectangles(image_folder / f'{stem}cneg.txt')
+        search = {}
+        for kind in ('spos', 'sneg'):
+            path = image_folder / f'{stem}{kind}.txt'
+            search[kind] = read_rectangles(path)[0] if path.is_file() else []
 
         meta = {}
         meta_path = image_folder / f'{stem}meta.json'
@@ -324,7 +332,7 @@ class CornellDataset:
             object_id=object_id, background_number=self.background_mapping.get(number), folder=self.root,
             skipped_rectangles=skipped_pos + skipped_neg, intrinsics=intrinsics, meta=meta,
             label_mask=label_mask, object_name=object_name, depth_source=source,
-            image_folder=image_folder)
+            image_folder=image_folder, search_positives=search['spos'], search_negatives=search['sneg'])
 
     def __iter__(self) -> Iterator[CornellSample]:
         return iterate_dataset(self)

@@ -59,12 +59,18 @@ class ImageDetection:
     error: str | None = None
     candidates: int = 0
     total_ms: float = 0.0
+    oracle_ok: bool | None = None     # a judge's verdict on the rectangle itself (simulator images), if asked
+    oracle_reason: str | None = None
 
     def to_dict(self) -> dict:
-        return {'number': self.number, 'object_id': self.object_id,
-                'rectangle': None if self.rectangle is None else np.asarray(self.rectangle).tolist(),
-                'score': self.score, 'rectangle_ok': self.rectangle_ok, 'point_ok': self.point_ok,
-                'error': self.error, 'candidates': self.candidates, 'total_ms': round(self.total_ms, 2)}
+        out = {'number': self.number, 'object_id': self.object_id,
+               'rectangle': None if self.rectangle is None else np.asarray(self.rectangle).tolist(),
+               'score': self.score, 'rectangle_ok': self.rectangle_ok, 'point_ok': self.point_ok,
+               'error': self.error, 'candidates': self.candidates, 'total_ms': round(self.total_ms, 2)}
+        if self.oracle_ok is not None:
+            out['oracle_ok'] = self.oracle_ok
+            out['oracle_reason'] = self.oracle_reason
+        return out
 
 
 @dataclass
@@ -89,6 +95,15 @@ class DetectionEvaluation:
         return float(np.mean([d.point_ok for d in self.per_image])) if self.per_image else float('nan')
 
     @property
+    def oracle_metric(self) -> float | None:
+        """Fraction of images whose top rectangle the judge accepts as a grasp (None when nothing was judged; a
+        failed detection counts as a miss)."""
+        judged = [d for d in self.per_image if d.oracle_ok is not None or d.error is not None]
+        if not any(d.oracle_ok is not None for d in judged):
+            return None
+        return float(np.mean([bool(d.oracle_ok) for d in judged]))
+
+    @property
     def failures(self) -> int:
         return sum(1 for d in self.per_image if d.error is not None)
 
@@ -106,6 +121,8 @@ class DetectionEvaluation:
         out = {'method': self.method, 'images': self.images, 'rectangle_metric': self.rectangle_metric,
                'point_metric': self.point_metric, 'point_distance_px': self.point_distance_px,
                'failures': self.failures, 'skipped_no_positive': self.skipped_no_positive}
+        if self.oracle_metric is not None:
+            out['oracle_metric'] = self.oracle_metric
         if per_image:
             out['per_image'] = [d.to_dict() for d in self.per_image]
         return out
@@ -207,7 +224,7 @@ def score_rectangle(rectangle, positives, point_distance_px: float) -> tuple[boo
 
 def evaluate_detection(detector, samples: Iterable, point_distance_px: float = DEFAULT_POINT_DISTANCE_PX,
                        mask_source: str = 'segmentation', method: str | None = None,
-                       progress: bool = False) -> DetectionEvaluation:
+                       progress: bool = False, judge=None) -> DetectionEvaluation:
     """Top-rectangle accuracy of `detector` (anything with `.detect(color, depth, mask=..., ...)`) on `samples`.
 
     Images without positive rectangles are skipped (counted); an InputError from detection (no object found, ...)
@@ -215,18 +232,21 @@ def evaluate_detection(detector, samples: Iterable, point_distance_px: float = D
     """
     name = method or getattr(detector, 'mode', type(detector).__name__)
     return evaluate_detection_modes(detector, samples, modes=None, point_distance_px=point_distance_px,
-                                    mask_source=mask_source, progress=progress, names={None: name})[name]
+                                    mask_source=mask_source, progress=progress, names={None: name},
+                                    judge=judge)[name]
 
 
 def evaluate_detection_modes(detector, samples: Iterable, modes: Sequence[str] | None = ('cascade', 'single_small',
                              'single_large', 'chance'), point_distance_px: float = DEFAULT_POINT_DISTANCE_PX,
                              mask_source: str = 'segmentation', progress: bool = False,
-                             names: dict | None = None) -> dict[str, DetectionEvaluation]:
+                             names: dict | None = None, judge=None) -> dict[str, DetectionEvaluation]:
     """{row name: DetectionEvaluation} for several modes of one GraspDetector, one shared search per image.
 
     Row names follow the paper's Table III (`MODE_ROW`: cascade -> 'two_stage', single_small -> 'first_pass',
     single_large -> 'second_pass', chance -> 'chance'); `names` overrides them. modes=None runs `detector.detect`
-    once (for detectors without detect_modes, such as ControlDetector).
+    once (for detectors without detect_modes, such as ControlDetector). `judge`, if given, is asked about every
+    top rectangle: `judge.judge(sample, corners)` returns an object with `.positive` and `.reason` (the simulator's
+    `sim.rejudge.OracleJudge`), giving each evaluation an `oracle_metric` next to the label-based metrics.
     """
     names = dict(names or {})
     keys = [None] if modes is None else list(modes)
@@ -264,6 +284,9 @@ def evaluate_detection_modes(detector, samples: Iterable, modes: Sequence[str] |
                 record = ImageDetection(sample.number, sample.object_id, np.asarray(result.best),
                                         float(result.scores[0]), rect_ok, point_ok, None, result.candidates,
                                         float(result.timing_ms.get('total', 0.0)))
+                if judge is not None:
+                    verdict = judge.judge(sample, result.best)
+                    record.oracle_ok, record.oracle_reason = bool(verdict.positive), str(verdict.reason)
             evaluations[labels[key]].per_image.append(record)
     return evaluations
 
@@ -285,12 +308,29 @@ def detection_table(results: dict[str, dict[str, DetectionEvaluation | dict]], t
     lines = []
     if title:
         lines += [f'**{title}**', '']
-    lines += ['| Algorithm | Image-wise Point | Image-wise Rect | Object-wise Point | Object-wise Rect |',
-              '|---|---:|---:|---:|---:|']
+    def oracle(splits):
+        for split in ('object', 'image'):
+            entry = splits.get(split)
+            value = None if entry is None else (entry.get('oracle_metric') if isinstance(entry, dict)
+                                                else entry.oracle_metric)
+            if value is not None:
+                return f'{100 * value:.1f}'
+        return '-'
+
+    with_oracle = any(oracle(results[name]) != '-' for name in results)
+    header = '| Algorithm | Image-wise Point | Image-wise Rect | Object-wise Point | Object-wise Rect |'
+    rule = '|---|---:|---:|---:|---:|'
+    if with_oracle:   # the simulator's own verdict on the top rectangle (sim.rejudge), not a paper column
+        header += ' Oracle grasp (sim) |'
+        rule += '---:|'
+    lines += [header, rule]
     labels = dict(TABLE_ROWS)
     for name in known + others:
         splits = results[name]
         image, obj = splits.get('image'), splits.get('object')
-        lines.append(f'| {labels.get(name, name)} | {cell(image, "point_metric")} | {cell(image, "rectangle_metric")} '
-                     f'| {cell(obj, "point_metric")} | {cell(obj, "rectangle_metric")} |')
+        line = (f'| {labels.get(name, name)} | {cell(image, "point_metric")} | {cell(image, "rectangle_metric")} '
+                f'| {cell(obj, "point_metric")} | {cell(obj, "rectangle_metric")} |')
+        if with_oracle:
+            line += f' {oracle(splits)} |'
+        lines.append(line)
     return '\n'.join(lines) + '\n'

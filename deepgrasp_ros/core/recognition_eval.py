@@ -38,9 +38,21 @@ class RectangleSet:
     image_numbers: np.ndarray          # (N,) int
     object_ids: dict = field(default_factory=dict)   # image number -> object id (may be empty)
     skipped_rectangles: int = 0
+    search: np.ndarray | None = None   # (N,) bool: True = an oracle-judged search sample, not a label (sim only)
+    with_search: bool = False          # whether search samples were asked for when the set was loaded
+
+    def __post_init__(self):
+        if self.search is None:
+            self.search = np.zeros(len(self.labels), bool)
 
     def __len__(self) -> int:
         return int(len(self.labels))
+
+    def labelled_only(self) -> 'RectangleSet':
+        """The Cornell-like labels without the search samples (what recognition accuracy is measured on)."""
+        keep = np.flatnonzero(~self.search)
+        return RectangleSet(self.batch.take(keep), self.labels[keep], self.image_numbers[keep],
+                            dict(self.object_ids), self.skipped_rectangles)
 
     @property
     def images(self) -> list[int]:
@@ -50,11 +62,14 @@ class RectangleSet:
         wanted = set(int(i) for i in numbers)
         keep = np.isin(self.image_numbers, np.asarray(sorted(wanted), dtype=np.int64))
         return RectangleSet(self.batch.take(np.flatnonzero(keep)), self.labels[keep], self.image_numbers[keep],
-                            {n: o for n, o in self.object_ids.items() if n in wanted})
+                            {n: o for n, o in self.object_ids.items() if n in wanted}, 0, self.search[keep],
+                            self.with_search)
 
 
-def load_rectangles(folder, numbers: Sequence[int] | None = None, progress: bool = False) -> RectangleSet:
-    """Features of all positive and negative rectangles of the dataset in `folder` (or of the images `numbers`)."""
+def load_rectangles(folder, numbers: Sequence[int] | None = None, progress: bool = False,
+                    search_samples: bool = False) -> RectangleSet:
+    """Features of all positive and negative rectangles of the dataset in `folder` (or of the images `numbers`);
+    with search_samples=True also of the oracle-judged search samples (sim/search_samples.py), marked in `search`."""
     from deepgrasp_ros.core.cornell import CornellDataset, iterate_dataset
     from deepgrasp_ros.core.features import FeatureBatch, extract_features, prepare_frame
     folder = Path(folder)
@@ -64,7 +79,8 @@ def load_rectangles(folder, numbers: Sequence[int] | None = None, progress: bool
     todo = dataset.numbers if numbers is None else sorted(int(n) for n in numbers)
     if not todo:
         raise InputError(f'{folder} holds no images (expected NN/pcdNNNNr.png files in the Cornell layout)')
-    batches, labels, owners, objects, skipped = [], [], [], {}, 0
+    batches, labels, owners, objects, skipped, search = [], [], [], {}, 0, []
+    with_samples = 0
     iterator = iterate_dataset(dataset, todo)
     if progress:
         from tqdm import tqdm
@@ -72,19 +88,31 @@ def load_rectangles(folder, numbers: Sequence[int] | None = None, progress: bool
     for sample in iterator:
         skipped += sample.skipped_rectangles
         rects = list(sample.positives) + list(sample.negatives)
+        truth = [True] * len(sample.positives) + [False] * len(sample.negatives)
+        from_search = [False] * len(rects)
+        if search_samples and (sample.search_positives or sample.search_negatives):
+            with_samples += 1
+            extra = list(sample.search_positives) + list(sample.search_negatives)
+            rects += extra
+            truth += [True] * len(sample.search_positives) + [False] * len(sample.search_negatives)
+            from_search += [True] * len(extra)
         if sample.object_id is not None:
             objects[sample.number] = int(sample.object_id)
         if not rects:
             continue
         frame = prepare_frame(sample.color, sample.depth)
         batches.append(extract_features(frame, np.asarray(rects, dtype=np.float64)))
-        labels.extend([True] * len(sample.positives) + [False] * len(sample.negatives))
+        labels.extend(truth)
+        search.extend(from_search)
         owners.extend([sample.number] * len(rects))
+    if search_samples and with_samples == 0:
+        raise InputError(f'{folder} has no search samples (pcdNNNNspos.txt / sneg.txt); add them with '
+                         f'`deepgrasp sim-dataset --out {folder} --search-samples-only --search-samples 8`')
     if not labels:
         raise InputError(f'{folder}: none of its {len(todo)} image(s) has a rectangle in pcdNNNNcpos.txt / '
                          f'cneg.txt ({skipped} skipped for NaN); nothing to train or evaluate on')
     return RectangleSet(FeatureBatch.concatenate(batches), np.asarray(labels, bool), np.asarray(owners, np.int64),
-                        objects, skipped)
+                        objects, skipped, np.asarray(search, bool), search_samples)
 
 
 def save_rectangles(rects: RectangleSet, path) -> Path:
@@ -95,7 +123,8 @@ def save_rectangles(rects: RectangleSet, path) -> Path:
                         mask_shape=np.array(rects.batch.mask.shape), labels=rects.labels,
                         image_numbers=rects.image_numbers, object_numbers=numbers,
                         object_values=np.array([rects.object_ids[n] for n in numbers], dtype=np.int64),
-                        skipped=np.array(rects.skipped_rectangles))
+                        skipped=np.array(rects.skipped_rectangles), search=rects.search,
+                        with_search=np.array(rects.with_search))
     return path
 
 
@@ -106,8 +135,11 @@ def load_rectangle_cache(path) -> RectangleSet:
         mask = np.unpackbits(data['mask'], count=int(np.prod(shape))).reshape(shape).astype(bool)
         batch = FeatureBatch(data['values'].astype(np.float32), mask)
         objects = dict(zip(data['object_numbers'].tolist(), data['object_values'].tolist()))
-        return RectangleSet(batch, data['labels'].astype(bool), data['image_numbers'].astype(np.int64), objects,
-                            int(data['skipped']))
+        labels = data['labels'].astype(bool)
+        search = data['search'].astype(bool) if 'search' in data.files else np.zeros(len(labels), bool)
+        with_search = bool(data['with_search']) if 'with_search' in data.files else False
+        return RectangleSet(batch, labels, data['image_numbers'].astype(np.int64), objects,
+                            int(data['skipped']), search, with_search)
 
 
 def first_images(folder, max_images: int | None) -> list[int] | None:
@@ -120,14 +152,21 @@ def first_images(folder, max_images: int | None) -> list[int] | None:
     return list_image_numbers(folder)[:max_images]
 
 
-def rectangles_cached(folder, cache=None, progress: bool = False, max_images: int | None = None) -> RectangleSet:
+def rectangles_cached(folder, cache=None, progress: bool = False, max_images: int | None = None,
+                      search_samples: bool = False) -> RectangleSet:
     """load_rectangles (of the first max_images images, or all), reading / writing the feature cache file `cache`
-    when given (stale caches are the caller's business: the cache is keyed by path only)."""
+    when given (stale caches are the caller's business: the cache is keyed by path only, but a cache made with
+    and one made without search samples are told apart)."""
     if cache is not None and Path(cache).is_file():
         rects = load_rectangle_cache(cache)
+        if rects.with_search != search_samples:
+            raise InputError(f'feature cache {cache} was made {"with" if rects.with_search else "without"} search '
+                             f'samples; use another --cache path (or delete it) for a run '
+                             f'{"with" if search_samples else "without"} --search-samples')
         numbers = first_images(folder, max_images)
         return rects if numbers is None else rects.take_images(numbers)
-    rects = load_rectangles(folder, first_images(folder, max_images), progress=progress)
+    rects = load_rectangles(folder, first_images(folder, max_images), progress=progress,
+                            search_samples=search_samples)
     if cache is not None:
         save_rectangles(rects, cache)
     return rects

@@ -106,6 +106,35 @@ class SimWorld:
         self._renders = 0
         return self.objects
 
+    def restore_scene(self, meta: dict) -> list[PlacedObject]:
+        """Rebuild a recorded scene exactly (objects at their settled poses, no physics; the same camera) from a
+        dataset image's pcdNNNNmeta.json, so that the oracle can judge any rectangle of that image afterwards."""
+        from deepgrasp_ros.sim.objects import catalogue
+        from deepgrasp_ros.sim.scene import add_object
+
+        try:
+            recorded = list(meta['objects'])
+            world_T_camera = np.asarray(meta['world_T_camera'], dtype=np.float64).reshape(4, 4)
+            k = meta['intrinsics']
+            intrinsics = make_intrinsics(k['fx'], k['fy'], int(k['width']), int(k['height']), k['cx'], k['cy'])
+        except (KeyError, TypeError, ValueError) as error:
+            raise InputError(f'not a simulator scene record (pcdNNNNmeta.json needs objects, world_T_camera and '
+                             f'intrinsics): {error!r}') from None
+        unknown = [int(o['id']) for o in recorded if int(o['id']) not in self.object_ids]
+        if unknown:
+            raise InputError(f'objects {unknown} are not in the {self.object_set!r} object set')
+        reset_world(self.client)
+        specs = catalogue()
+        self.objects = [add_object(self.client, specs[int(o['id'])], float(o['scale']), tuple(o['color']),
+                                   o['position'], o['orientation_xyzw'], int(o['label'])) for o in recorded]
+        for placed, o in zip(self.objects, recorded):
+            placed.position = np.asarray(o['position'], dtype=np.float64)
+            placed.orientation_xyzw = np.asarray(o['orientation_xyzw'], dtype=np.float64)
+        self.world_T_camera, self.intrinsics = world_T_camera, intrinsics
+        self.scene_seed = int(meta.get('seed', 0))
+        self._renders = 0
+        return self.objects
+
     def _require_scene(self) -> None:
         if self.world_T_camera is None:
             raise InputError('no scene yet: call new_scene() first')
