@@ -212,6 +212,28 @@ def test_touching_objects_of_different_hue_are_split():
     assert merged.count == 1
 
 
+def test_object_seen_in_two_pieces_behind_an_occluder_is_one_region():
+    """A long red box with a taller blue box lying across its middle: the camera sees the red one in two pieces.
+    Its pieces have exactly one colour and lie 3 cm apart, so they are one object; a second red box 20 cm away is
+    another object, and so is the occluder."""
+    scene = AnalyticScene(30.0)
+    scene.add_plate(-0.02, 0.0, 0.08, 0.02, 0.02, (200, 40, 30))           # red, 16 cm long
+    scene.add_plate(-0.02, 0.0, 0.015, 0.06, 0.05, (40, 90, 200))          # blue, across it and taller
+    scene.add_plate(0.02, 0.20, 0.04, 0.02, 0.02, (200, 40, 30))           # another red box, 20 cm away
+    _, pieces = ndimage.label(scene.labels == 1, structure=np.ones((3, 3), int))
+    assert pieces == 2
+    rng = np.random.default_rng(11)
+    background_color, background_depth = empty_table(rng, 30.0)
+    color, depth = scene.frame(rng)
+    for result in (segment_objects(color, depth, CAMERA, background_color=background_color,
+                                   background_depth=background_depth),
+                   segment_objects(color, depth, CAMERA)):
+        assert result.count == 3, result.method
+        assert min(best_ious(scene.labels, result.labels)) > 0.9, result.method
+    pieces_kept_apart = segment_objects(color, depth, CAMERA, merge_distance_m=0.0)
+    assert pieces_kept_apart.count == 4
+
+
 def test_background_model_averages_and_keeps_flickering_holes():
     model = BackgroundModel()
     assert not model.ready and model.depth is None and model.color is None
@@ -285,38 +307,65 @@ def sim_scenes(n_objects: int, seeds):
     world = world_module.SimWorld(seed=0, objects='train', n_objects=n_objects)
     try:
         for seed in seeds:
-            world.new_scene(seed=100 + seed)
-            yield world.render(), world.render_background()
+            world.new_scene(seed=seed)
+            yield seed, world.render(), world.render_background()
     finally:
         world.close()
 
 
-def checkable_objects(truth: np.ndarray) -> list[int]:
-    """Objects the camera sees as one piece of at least 150 px (an object seen in two separate pieces cannot be one
-    connected region, and a handful of pixels is below what the sensor resolves)."""
-    keep = []
-    for k in range(1, int(truth.max()) + 1):
-        _, pieces = ndimage.label(truth == k, structure=np.ones((3, 3), int))
-        if pieces == 1 and np.count_nonzero(truth == k) >= 150:
-            keep.append(k)
-    return keep
+MIN_VISIBLE_PX = 30   # fewer visible pixels than this is below what a Kinect-like sensor resolves (a ~1 cm patch)
 
 
-@pytest.mark.parametrize('n_objects, seeds', [(1, [0, 1]), (3, [0, 1, 2, 3])])
-def test_sim_scenes_each_object_iou_above_0_8(n_objects, seeds):
-    checked = 0
-    for frame, background in sim_scenes(n_objects, seeds):
+def check_every_object(n_objects: int, seeds) -> dict:
+    """Both methods on each scene: every object with at least MIN_VISIBLE_PX visible pixels in the simulator's label
+    mask, whether the camera sees it in one piece or in several, must be matched by one region with IoU > 0.8.
+    Returns the counts: objects checked per method, objects in several pieces among them, objects excluded."""
+    counts = {'checked': 0, 'several_pieces': 0, 'excluded': 0}
+    failures = []
+    for seed, frame, background in sim_scenes(n_objects, seeds):
         truth = frame.labels.astype(np.int32)
         with_background = segment_objects(frame.color, frame.depth, frame.intrinsics,
                                           background_color=background.color, background_depth=background.depth)
         plane = segment_objects(frame.color, frame.depth, frame.intrinsics)
         assert with_background.method == 'background' and plane.method == 'plane'
+        visible = np.bincount(truth.ravel(), minlength=n_objects + 1)[1:]
         for result in (with_background, plane):
             scores = best_ious(truth, result.labels)
-            for k in checkable_objects(truth):
-                assert scores[k - 1] > 0.8, (result.method, scores)
-                checked += 1
-    assert checked >= 2 * len(seeds) * n_objects - 2
+            for k in range(1, n_objects + 1):
+                if visible[k - 1] < MIN_VISIBLE_PX:
+                    counts['excluded'] += 1
+                    continue
+                counts['checked'] += 1
+                _, pieces = ndimage.label(truth == k, structure=np.ones((3, 3), int))
+                counts['several_pieces'] += pieces > 1
+                if scores[k - 1] <= 0.8:
+                    failures.append((result.method, seed, k, int(visible[k - 1]),
+                                     pieces, round(scores[k - 1], 3)))
+    assert not failures, f'(method, scene, object, visible px, pieces, IoU) at or below 0.8: {failures}'
+    return counts
+
+
+@pytest.mark.parametrize('n_objects, seeds', [(1, [100, 101]),
+                                              # 105: an object seen in two pieces 8 px apart (one region each
+                                              # before same-colour pieces were joined); 112: a 97-px object
+                                              (3, [100, 101, 105, 112])])
+def test_sim_scenes_every_object_iou_above_0_8(n_objects, seeds):
+    counts = check_every_object(n_objects, seeds)
+    assert counts['checked'] + counts['excluded'] == 2 * n_objects * len(seeds)
+    assert counts['excluded'] == 0                  # every object of these scenes is visible
+    if n_objects == 3:
+        assert counts['several_pieces'] >= 2         # the two-piece object, by both methods
+
+
+@pytest.mark.slow
+def test_sim_scenes_every_object_iou_above_0_8_acceptance_set():
+    """The acceptance set of the README: 10 one-object and 20 three-object scenes (seeds 100..), plus 40 more
+    three-object scenes (seeds 200..239) so that the result is not tuned to the first ones."""
+    single = check_every_object(1, range(100, 110))
+    triple = check_every_object(3, list(range(100, 120)) + list(range(200, 240)))
+    assert single['checked'] == 2 * 10
+    assert triple['checked'] + triple['excluded'] == 2 * 3 * 60 and triple['excluded'] <= 2
+    assert triple['several_pieces'] >= 10           # objects in several pieces are checked, not skipped
 
 
 # --------------------------------------------------------------------------------------------------------------

@@ -21,7 +21,9 @@ the largest blob. Here:
 * clean-up: a 3x3 opening against speckle, hole filling, removal of blobs under `min_area_px`, optional dilation;
 * every connected region is its own object, labelled 1..K largest first, so a scene with several objects gives one
   candidate region per object (deliberate difference from the paper's code, which keeps only the largest blob);
-  touching objects of clearly different hues are split, same-hue pieces a few pixels apart are joined.
+  touching objects of clearly different hues are split; pieces of one object are joined (same hue a few pixels
+  apart: a sensor gap; exactly one colour, hue and saturation, within merge_distance_m in 3-D: an object seen
+  through an occluder or with parts the camera cannot resolve, which the simulator's objects often are).
 
 `slant_corrected_depth` is the paper's per-row slant correction (dropBGPlane.m) for the detector's depth input.
 """
@@ -34,6 +36,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 from scipy import ndimage
+from scipy.spatial import cKDTree
 
 from deepgrasp_ros.core.rgbd import CameraIntrinsics, range_to_optical_depth
 from deepgrasp_ros.errors import InputError
@@ -51,7 +54,11 @@ DEFAULTS = {
     'color_grow_px': 20,           # how far (px) colour may extend an object beyond its depth evidence
     'split_by_color': True,        # split a region whose parts have clearly different hues (touching objects)
     'split_hue_deg': 30.0,         # mean hues of the parts must differ by this much
+    'split_min_fraction': 0.02,    # the smaller part of a hue split holds at least this share of the region
     'merge_gap_px': 3,             # regions this close with the same hue are one object seen in pieces
+    'merge_distance_m': 0.08,      # regions of exactly one colour this close in 3-D are one object seen in pieces
+    'merge_hue_deg': 6.0,          # "one colour": mean hues within this...
+    'merge_saturation': 15.0,      # ...and median saturations (0..255) within this (shading changes brightness only)
     'dilation_px': 0,              # the paper dilates (9x9); off by default so masks keep the object's outline
     'depth_kind': 'auto',          # 'z' (optical depth), 'range' (distance along the ray), 'auto' (plane decides)
     'seed': 0,
@@ -212,11 +219,18 @@ def segment_objects(color, depth, intrinsics: CameraIntrinsics | None = None, ba
         foreground, plane, info = _plane_foreground(depth, intrinsics, p, color)
     labels = clean_labels(foreground, min_area, 0)
     if method == 'plane':
+        optical_depth, camera = info.pop('optical_depth'), info.pop('camera')
         labels = _drop_smooth_rises(labels, info.pop('rise'), p, color, info.pop('table_color'))
-        labels = _drop_oversized(labels, info.pop('optical_depth'), info.pop('camera'), float(p['max_size_m']))
+        labels = _drop_oversized(labels, optical_depth, camera, float(p['max_size_m']))
+    else:
+        camera = _camera_for(intrinsics, shape)
+        # 'auto' takes the depth as optical z here: range exceeds z by a factor (1 at the image centre, about 1.17 in
+        # a Kinect's corners) that is nearly the same for two nearby pieces, so only their 3-D gap scales with it
+        optical_depth = (range_to_optical_depth(depth, camera) if depth is not None and p['depth_kind'] == 'range'
+                         else depth)
     if p['split_by_color'] and color is not None and labels.any():
-        labels = split_by_hue(labels, color, min_area, float(p['split_hue_deg']))
-        labels = merge_same_hue_fragments(labels, color, int(p['merge_gap_px']), 0.5 * float(p['split_hue_deg']))
+        labels = split_by_hue(labels, color, min_area, float(p['split_hue_deg']), float(p['split_min_fraction']))
+        labels = merge_same_color_pieces(labels, color, optical_depth, camera, p)
     if p['dilation_px'] > 0:
         labels = grow_labels(labels, int(p['dilation_px']))
     return SegmentationResult(labels=labels, method=method, plane=plane, foreground=foreground, info=info)
@@ -245,13 +259,14 @@ def grow_labels(labels: np.ndarray, dilation_px: int) -> np.ndarray:
 
 
 def split_by_hue(labels: np.ndarray, color: np.ndarray, min_area_px: int, min_hue_deg: float = 30.0,
-                 max_parts: int = 4) -> np.ndarray:
+                 min_fraction: float = 0.02, max_parts: int = 4) -> np.ndarray:
     """Split regions made of touching objects of different hues (two-means on hue, applied recursively).
 
     Hue ignores shading, ambient light and highlights (which change brightness and saturation), so the faces of one
     object stay together; only saturated pixels vote. A split is kept only when both parts are large (each at least
-    min_area_px and 5 % of the region) and their mean hues differ by min_hue_deg. Touching objects of similar hue,
-    or grey ones, stay merged (a known limit).
+    min_area_px and min_fraction of the region: a small object touching a large one of another colour must still
+    come apart) and their mean hues differ by min_hue_deg. Touching objects of similar hue, or grey ones, stay
+    merged (a known limit).
     """
     hue, voting = _hue_field(color)
     out = np.zeros_like(labels)
@@ -260,7 +275,8 @@ def split_by_hue(labels: np.ndarray, color: np.ndarray, min_area_px: int, min_hu
     splits = 0
     while pending:
         region = pending.pop()
-        halves = _two_hue_split(region, hue, voting, min_area_px, min_hue_deg) if splits < max_parts else None
+        halves = (_two_hue_split(region, hue, voting, min_area_px, min_hue_deg, min_fraction)
+                  if splits < max_parts else None)
         if halves is None:
             out[region] = next_label
             next_label += 1
@@ -270,46 +286,101 @@ def split_by_hue(labels: np.ndarray, color: np.ndarray, min_area_px: int, min_hu
     return relabel_by_area(out)
 
 
-def _hue_field(color: np.ndarray):
-    hsv = cv2.cvtColor(np.ascontiguousarray(color, dtype=np.uint8), cv2.COLOR_RGB2HSV).astype(np.float64)
+def _hue_field(color: np.ndarray, hsv: np.ndarray | None = None):
+    """Unit hue vectors (cos, sin) per pixel, and which pixels are saturated and bright enough to vote."""
+    if hsv is None:
+        hsv = cv2.cvtColor(np.ascontiguousarray(color, dtype=np.uint8), cv2.COLOR_RGB2HSV)
+    hsv = hsv.astype(np.float64)
     angle = hsv[..., 0] * (2.0 * np.pi / 180.0)
     voting = (hsv[..., 1] > 0.3 * 255) & (hsv[..., 2] > 0.2 * 255)
     return np.stack([np.cos(angle), np.sin(angle)], axis=-1), voting
 
 
-def merge_same_hue_fragments(labels: np.ndarray, color: np.ndarray, gap_px: int, max_hue_deg: float) -> np.ndarray:
-    """Join regions within gap_px of each other whose mean hues agree: one object the sensor saw in pieces."""
+def merge_same_color_pieces(labels: np.ndarray, color: np.ndarray, depth: np.ndarray | None,
+                            camera: CameraIntrinsics, p: dict) -> np.ndarray:
+    """Join regions that are one object whose visible pixels lie in several pieces.
+
+    Two kinds of evidence (p holds the thresholds, see DEFAULTS):
+    * pieces at most merge_gap_px apart whose mean hues agree within half of split_hue_deg: the sensor dropped a
+      thin strip of the object;
+    * pieces of exactly one colour whose nearest 3-D points are within merge_distance_m: mean hues within
+      merge_hue_deg and median saturations within merge_saturation. That is one object seen through a gap: an
+      occluder in front of it, a thin part the sensor cannot resolve, a handle with the table visible through it.
+      Shading changes the brightness of an object's faces but hardly its hue and saturation, while two different
+      objects of nearly the same hue rarely share the saturation too. Two objects of one colour lying this close
+      stay one region (a known limit).
+    Without valid depth on a piece the gap is measured in pixels at the other piece's depth.
+    """
     count = int(labels.max(initial=0))
-    if count < 2 or gap_px <= 0:
+    if count < 2:
         return labels
-    hue, voting = _hue_field(color)
-    means = []
-    for label in range(1, count + 1):
-        votes = hue[(labels == label) & voting]
-        mean = votes.mean(axis=0) if votes.shape[0] >= 4 else None
-        means.append(None if mean is None or np.linalg.norm(mean) < 0.5 else mean / np.linalg.norm(mean))
+    hsv = cv2.cvtColor(np.ascontiguousarray(color, dtype=np.uint8), cv2.COLOR_RGB2HSV)
+    hue, voting = _hue_field(color, hsv)
+    loose_hue, strict_hue = 0.5 * float(p['split_hue_deg']), float(p['merge_hue_deg'])
+    distance_m, gap_px = float(p['merge_distance_m']), max(0, int(p['merge_gap_px']))
+    focal = 0.5 * (camera.fx + camera.fy)
+    rows, cols = labels.shape
+    pieces = []
+    for label, window in enumerate(_windows(labels, 0), start=1):
+        if window is None:
+            pieces.append(None)
+            continue
+        region = labels[window] == label
+        votes = voting[window] & region
+        mean = hue[window][votes].mean(axis=0) if votes.sum() >= 4 else None
+        if mean is None or np.linalg.norm(mean) < 0.5:
+            pieces.append(None)         # grey, dark or many-coloured: no colour to match
+            continue
+        ys, xs = np.nonzero(region)
+        ys, xs = ys + window[0].start, xs + window[1].start
+        z = depth[ys, xs].astype(np.float64) if depth is not None else np.empty(0)
+        good = np.isfinite(z)
+        points = np.column_stack([(xs[good] - camera.cx) * z[good] / camera.fx,
+                                  (ys[good] - camera.cy) * z[good] / camera.fy, z[good]])
+        nearest_z = float(np.percentile(z[good], 5)) if good.any() else None
+        # how far (px) a piece of this object can be at most: merge_distance_m at its nearest depth
+        reach = gap_px if nearest_z is None else max(gap_px, int(math.ceil(distance_m * focal / nearest_z)))
+        pieces.append({'hue': mean / np.linalg.norm(mean), 'saturation': float(np.median(hsv[..., 1][window][votes])),
+                       'points': points, 'z': nearest_z, 'reach': min(reach, max(rows, cols)), 'box': window})
     parent = list(range(count + 1))
 
     def root(i):
         while parent[i] != i:
             i = parent[i]
         return i
-    windows = _windows(labels, gap_px + 1)
     for a in range(1, count + 1):
-        if means[a - 1] is None or windows[a - 1] is None:
+        piece = pieces[a - 1]
+        if piece is None:
             continue
-        local = labels[windows[a - 1]]
-        near = np.unique(local[dilate(local == a, gap_px)])
-        for b in near:
-            if b <= a or means[b - 1] is None:
+        box, margin = piece['box'], piece['reach'] + 1
+        window = (slice(max(box[0].start - margin, 0), min(box[0].stop + margin, rows)),
+                  slice(max(box[1].start - margin, 0), min(box[1].stop + margin, cols)))
+        local = labels[window]
+        gaps = cv2.distanceTransform((local != a).astype(np.uint8), cv2.DIST_L2, 5)
+        for b in np.unique(local[(gaps <= piece['reach']) & (local > a)]):
+            other = pieces[b - 1]
+            if other is None:
                 continue
-            if math.degrees(math.acos(float(np.clip(means[a - 1] @ means[b - 1], -1, 1)))) < max_hue_deg:
+            hue_deg = math.degrees(math.acos(float(np.clip(piece['hue'] @ other['hue'], -1.0, 1.0))))
+            gap = float(gaps[local == b].min()) - 1.0        # free pixels between the two pieces
+            if gap <= gap_px and hue_deg < loose_hue:
+                parent[root(int(b))] = root(a)
+                continue
+            if hue_deg >= strict_hue or abs(piece['saturation'] - other['saturation']) >= float(p['merge_saturation']):
+                continue
+            if len(piece['points']) and len(other['points']):
+                apart = float(cKDTree(piece['points']).query(other['points'], k=1)[0].min())
+            elif piece['z'] is not None or other['z'] is not None:
+                apart = (gap + 1.0) * (piece['z'] if piece['z'] is not None else other['z']) / focal
+            else:
+                continue
+            if apart <= distance_m:
                 parent[root(int(b))] = root(a)
     lookup = np.array([root(i) for i in range(count + 1)], dtype=np.int32)
     return relabel_by_area(lookup[labels])
 
 
-def _two_hue_split(region, hue, voting, min_area_px, min_hue_deg):
+def _two_hue_split(region, hue, voting, min_area_px, min_hue_deg, min_fraction):
     usable = region & voting
     if usable.sum() < max(2 * min_area_px, 0.3 * region.sum()):
         return None   # a mostly grey or dark region (like a black remote control): its hue is noise
@@ -338,7 +409,7 @@ def _two_hue_split(region, hue, voting, min_area_px, min_hue_deg):
             return None
         areas = np.bincount(parts.ravel())[1:]
         largest = parts == (int(np.argmax(areas)) + 1)
-        if largest.sum() < max(min_area_px, 0.05 * region.sum()):
+        if largest.sum() < max(min_area_px, min_fraction * region.sum()):
             return None
         halves.append(largest)
     # leftover fragments join the nearest half
@@ -429,7 +500,10 @@ def _grow_by_color(seeds: np.ndarray, color, reference_color, p, departure: np.n
        within color_grow_px of it: depth misses thin parts and edges (the structured-light sensor drops them).
     2. Accept a colour-changed region that depth alone missed when its depth still departs from the table
        consistently, by at least a quarter of the depth threshold (median over its valid pixels): flat objects a
-       few millimetres thick. Shadows change colour but not depth, so they stay out.
+       few millimetres thick. Shadows change colour but not depth, so they stay out. Such a region is found on the
+       despeckled colour change (no single noisy pixel starts one) and then gets back the colour-changed edge
+       pixels that the opening took off: a small object keeps its outline (at 100 px, a one-pixel rim is a third
+       of the object).
     `departure` is how much closer than the table each pixel is (m, NaN where unknown).
     """
     changed = (_color_difference(color, reference_color, p) > p['color_threshold']) & \
@@ -438,13 +512,15 @@ def _grow_by_color(seeds: np.ndarray, color, reference_color, p, departure: np.n
     grown = seeds | ndimage.binary_propagation(seeds & allowed, mask=allowed)
     blobs, count = ndimage.label(_despeckle(changed) & ~dilate(grown, 1), structure=np.ones((3, 3), int))
     if count:
+        accepted = np.zeros(seeds.shape, bool)
         minimum = 0.25 * float(p['depth_threshold_m'])
         for index, piece in enumerate(ndimage.find_objects(blobs), start=1):
             region = blobs[piece] == index
             values = departure[piece][region]
             values = values[np.isfinite(values)]
             if region.sum() >= 4 and values.size >= 0.2 * region.sum() and float(np.median(values)) > minimum:
-                grown[piece] |= region
+                accepted[piece] |= region
+        grown |= ndimage.binary_propagation(accepted, structure=np.ones((3, 3), bool), mask=changed | accepted)
     return grown
 
 
@@ -470,9 +546,7 @@ def _plane_foreground(depth, intrinsics, p, color=None):
     iteratively re-selected least squares; for a true plane the quadratic terms are zero (1 / z is linear in u, v).
     """
     rows, cols = depth.shape
-    camera = intrinsics if intrinsics is not None else CameraIntrinsics.kinect_default().scaled(cols, rows)
-    if (camera.width, camera.height) != (cols, rows):
-        camera = camera.scaled(cols, rows)
+    camera = _camera_for(intrinsics, depth.shape)
     kinds = {'auto': ('z', 'range'), 'z': ('z',), 'range': ('range',)}.get(p['depth_kind'])
     if kinds is None:
         raise InputError(f"depth_kind must be 'z', 'range' or 'auto', got {p['depth_kind']!r}")
@@ -707,6 +781,13 @@ def _table_region(table: np.ndarray) -> np.ndarray:
     region = np.zeros(table.shape, np.uint8)
     cv2.fillConvexPoly(region, hull, 1)
     return region > 0
+
+
+def _camera_for(intrinsics: CameraIntrinsics | None, shape) -> CameraIntrinsics:
+    """The given intrinsics scaled to the image, or the Kinect's default ones when none are known."""
+    rows, cols = shape
+    camera = intrinsics if intrinsics is not None else CameraIntrinsics.kinect_default().scaled(cols, rows)
+    return camera if (camera.width, camera.height) == (cols, rows) else camera.scaled(cols, rows)
 
 
 def _as_depth(depth, name: str) -> np.ndarray:
