@@ -110,8 +110,9 @@ def run(args) -> int:
     manifest = {
         'kind': 'deepgrasp_ros two-stage grasp model',
         'created_utc': time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime()),
-        'command': 'deepgrasp train ' + ' '.join(f'--{k.replace("_", "-")} {v}' for k, v in sorted(vars(args).items())
-                                                 if k not in ('func', 'command') and v not in (None, False)),
+        'command': 'deepgrasp train ' + ' '.join(
+            f'--{k.replace("_", "-")}' + ('' if v is True else f' {v}') for k, v in sorted(vars(args).items())
+            if k not in ('func', 'command') and v is not None and v is not False),
         'data': {'folder': str(data.resolve()), 'recipe': recipe, 'images': len(rects.images),
                  'max_images': args.max_images, 'image_numbers': [min(rects.images), max(rects.images)],
                  'rectangles': len(rects), 'positives': int(rects.labels.sum()),

@@ -203,7 +203,7 @@ def measure_servoing(profile_name: str = 'baxter_wide', scenes: int = 10, offset
     sequence = GraspSequence(robot, profile)
     home = home_configuration(robot)
     rng = np.random.default_rng([seed, 5])
-    errors, reasons = [], []
+    errors, reasons, converged = [], [], []
     try:
         for _ in range(scenes * 5):
             if len(reasons) == scenes:
@@ -243,15 +243,19 @@ def measure_servoing(profile_name: str = 'baxter_wide', scenes: int = 10, offset
             finally:
                 sim.remove()
             reasons.append(result.reason.split(':')[0])
-            if result.converged:
-                errors.append(1e3 * float(np.linalg.norm(lateral)))
+            # the real tool's error after the loop, whether or not the loop declared itself centred (a loop that
+            # stops at max_iterations may still have removed most of the offset, or not: both are reported)
+            errors.append(1e3 * float(np.linalg.norm(lateral)))
+            converged.append(bool(result.converged))
     finally:
         world.close()
     errors_array = np.array(errors) if errors else np.array([np.nan])
+    centred = errors_array[np.array(converged, bool)] if any(converged) else np.array([np.nan])
     return {'profile': profile_name, 'scenes': len(reasons), 'offset_mm': 1e3 * offset_m,
-            'converged': len(errors), 'stop_reasons': {r: reasons.count(r) for r in sorted(set(reasons))},
-            'median_error_mm': float(np.median(errors_array)), 'max_error_mm': float(np.max(errors_array)),
-            'under_5mm': int(np.sum(errors_array < 5.0))}
+            'converged': int(sum(converged)), 'stop_reasons': {r: reasons.count(r) for r in sorted(set(reasons))},
+            'median_error_mm': float(np.median(centred)), 'max_error_mm': float(np.max(centred)),
+            'under_5mm': int(np.sum(errors_array < 5.0)),
+            'errors_mm': [round(e, 2) for e in errors], 'centred_flags': converged}
 
 
 if __name__ == '__main__':  # python -m deepgrasp_ros.sim.robot_sim [scenes]
