@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from deepgrasp_ros.core.robot_profiles import HandCamera
-from deepgrasp_ros.core.servoing import (ServoSettings, hand_camera_pose, observe, predicted_centroid,
-                                         segment_object, servo)
+from deepgrasp_ros.core.servoing import (ServoSettings, SilhouetteReference, hand_camera_pose, observe,
+                                         predicted_centroid, segment_object, servo, unobservable_direction)
 from deepgrasp_ros.errors import InputError
 
 CAMERA = HandCamera()
@@ -21,7 +21,7 @@ BOX_TOP = 0.04
 OBJECT_RGB = np.array([200, 40, 30], dtype=np.uint8)
 
 
-def render(camera_position, camera_rotation, box_centre=(0.0, 0.0), box_angle=0.3):
+def render(camera_position, camera_rotation, box_centre=(0.0, 0.0), box_angle=0.3, box_half=BOX_HALF):
     """Colour image of the box top (at z = BOX_TOP) and the table (z = 0) from a camera looking down."""
     u, v = np.meshgrid(np.arange(INTRINSICS.width), np.arange(INTRINSICS.height))
     rays = np.stack([(u - INTRINSICS.cx) / INTRINSICS.fx, (v - INTRINSICS.cy) / INTRINSICS.fy,
@@ -30,15 +30,15 @@ def render(camera_position, camera_rotation, box_centre=(0.0, 0.0), box_angle=0.
     hit = camera_position[:2] + t[..., None] * rays[..., :2] - np.asarray(box_centre)
     c, s = np.cos(box_angle), np.sin(box_angle)
     local = np.stack([c * hit[..., 0] + s * hit[..., 1], -s * hit[..., 0] + c * hit[..., 1]], axis=-1)
-    inside = np.all(np.abs(local) <= BOX_HALF, axis=-1)
+    inside = np.all(np.abs(local) <= box_half, axis=-1)
     image = np.full(u.shape + (3,), 235, dtype=np.uint8)
     image[inside] = OBJECT_RGB
     return image
 
 
-def box_points(box_centre=(0.0, 0.0), box_angle=0.3, n=40):
+def box_points(box_centre=(0.0, 0.0), box_angle=0.3, n=40, box_half=BOX_HALF):
     a, b = np.meshgrid(np.linspace(-1, 1, n), np.linspace(-1, 1, n))
-    local = np.stack([a.ravel() * BOX_HALF[0], b.ravel() * BOX_HALF[1]], axis=1)
+    local = np.stack([a.ravel() * box_half[0], b.ravel() * box_half[1]], axis=1)
     c, s = np.cos(box_angle), np.sin(box_angle)
     world = local @ np.array([[c, s], [-s, c]]) + np.asarray(box_centre)
     return np.column_stack([world, np.full(len(world), BOX_TOP)])
@@ -101,6 +101,44 @@ def test_servo_stops_when_object_leaves_view():
     assert not result.converged
     assert result.reason.startswith('object_lost')
     assert 'left the view' in result.reason
+
+
+def test_a_shift_along_an_object_running_through_the_view_is_recognised_as_unseeable():
+    band = np.zeros((200, 320), dtype=bool)
+    band[:, 140:190] = True                      # crosses the whole image top to bottom
+    direction = unobservable_direction(band)
+    assert direction is not None and abs(direction[1]) > 0.99
+    blob = np.zeros((200, 320), dtype=bool)
+    blob[60:140, 100:250] = True                 # wholly in view: every shift changes it
+    assert unobservable_direction(blob) is None
+
+
+def test_servo_on_a_long_object_corrects_across_it_and_keeps_the_arm_along_it():
+    """A 60 cm long bar crosses the whole view: the error across it is removed; along it the image cannot tell,
+    so the loop must not move the arm along it (a silhouette fit along the bar only fits noise)."""
+    long_half = np.array([0.30, 0.012])
+    angle = 0.0                                  # the bar along world x
+    planned_cam_p, cam_r = hand_camera_pose(PLANNED_TOOL, TOOL_ROTATION, 'baxter', CAMERA.back_offset_m,
+                                            CAMERA.side_offset_m)
+    reference = SilhouetteReference((box_points(box_angle=angle, n=200, box_half=long_half) - planned_cam_p)
+                                    @ cam_r, INTRINSICS)
+    arm_error = np.array([0.012, 0.016, 0.0])    # 12 mm along the bar, 16 mm across it
+    state = {'tool': PLANNED_TOOL + arm_error}
+
+    def capture():
+        cam_p, _ = hand_camera_pose(state['tool'], TOOL_ROTATION, 'baxter', CAMERA.back_offset_m,
+                                    CAMERA.side_offset_m)
+        return render(cam_p, cam_r, box_angle=angle, box_half=long_half)
+
+    def move(delta_camera):
+        state['tool'] = state['tool'] + cam_r @ delta_camera
+        return True
+
+    result = servo(capture, move, INTRINSICS, CAMERA.back_offset_m + 0.10, None, OBJECT_RGB, reference=reference)
+    assert result.converged and result.reason.startswith('centred: across the object only')
+    error = state['tool'] - PLANNED_TOOL
+    assert abs(error[1]) < 0.002                 # across: removed
+    assert abs(error[0] - arm_error[0]) < 0.002  # along: left as the arm put it
 
 
 def test_servo_reports_failed_move():

@@ -12,6 +12,10 @@ centre the object. Here:
   camera at that pose as a silhouette; the error is the shift that best aligns the observed mask with it.
   Deliberate difference from the paper's "centre the object": the grasp point need not be the object's centre (a
   handle, a rim), and centring the object would move the gripper off the detected grasp. Without a prediction the image centre is used (the paper's rule);
+* the aperture problem: an object that runs through the whole view (a long bottle across the image) shows no
+  shift along its axis, and fitting the silhouette along it only fits noise (the loop used to run off by 4 cm on
+  such a scene); that direction is found from the mask's edges (unobservable_direction) and not corrected, the
+  loop reports 'centred: across the object only ...';
 * the correction: pixel error times depth over focal length, a proportional step (gain < 1) along the hand
   camera's x and y (both perpendicular to the approach), repeated until the error is under tolerance.
 
@@ -195,6 +199,30 @@ class SilhouetteReference:
         return np.array([self.margin - x_refined, self.margin - y_refined])
 
 
+def unobservable_direction(mask: np.ndarray, ratio: float = 0.05, border_px: int = 2) -> np.ndarray | None:
+    """The image direction (unit (du, dv)) along which shifting `mask` barely changes it, or None.
+
+    The aperture problem: an object that runs through the whole view (a long bottle crossing the image) has edges
+    only along its axis, so a shift along the axis changes nothing that the camera sees and an alignment along it
+    only fits noise (the Kinect's reference and the hand camera disagree by a few pixels at the slight taper, and
+    the best shift along the axis jumps by tens of pixels). The test is the structure tensor of the mask's edges
+    (edge pixels where the image border cuts the object are not edges of the object and are left out): when its
+    small eigenvalue is under `ratio` times the large one, the small one's eigenvector is that direction.
+    """
+    import cv2
+    m = mask.astype(np.float32)
+    gx = cv2.Sobel(m, cv2.CV_32F, 1, 0, ksize=3)
+    gy = cv2.Sobel(m, cv2.CV_32F, 0, 1, ksize=3)
+    inner = np.zeros(mask.shape, dtype=bool)
+    inner[border_px:-border_px, border_px:-border_px] = True
+    gx, gy = gx[inner], gy[inner]
+    tensor = np.array([[np.sum(gx * gx), np.sum(gx * gy)], [np.sum(gx * gy), np.sum(gy * gy)]], dtype=float)
+    values, vectors = np.linalg.eigh(tensor)       # ascending
+    if values[1] <= 0 or values[0] >= ratio * values[1]:
+        return None
+    return vectors[:, 0]
+
+
 def lateral_correction(observed_px, target_px, distance_m: float, intrinsics) -> np.ndarray:
     """Camera-frame translation (x, y, 0) in metres that moves the observed pixel onto the target pixel."""
     du = float(observed_px[0] - target_px[0])
@@ -229,10 +257,18 @@ def servo(capture: Callable[[], np.ndarray], move: Callable[[np.ndarray], bool],
             return ServoResult(False, f'object_lost: only {seen.pixels} object pixels in the hand camera '
                                f'(the object left the view)', iteration, error_px, float('nan'), corrections)
         shift = reference.offset(seen.mask) if reference is not None else seen.centroid_px - target
+        blind = unobservable_direction(seen.mask) if reference is not None else None
+        if blind is not None:
+            # along the object's axis the image cannot tell where the arm is (see unobservable_direction): the
+            # arm's own positioning is kept along it, only the observable component is corrected
+            shift = shift - shift.dot(blind) * blind
         error_px = float(np.linalg.norm(shift))
         error_m = error_px * distance_m / intrinsics.fx
         if error_px <= settings.tolerance_px:
-            return ServoResult(True, 'centred', iteration, error_px, error_m, corrections)
+            reason = 'centred' if blind is None else (
+                f'centred: across the object only (it runs through the view along image direction '
+                f'({blind[0]:.2f}, {blind[1]:.2f}), where a shift cannot be seen)')
+            return ServoResult(True, reason, iteration, error_px, error_m, corrections)
         if iteration == settings.max_iterations:
             break
         delta = settings.gain * lateral_correction(shift, (0.0, 0.0), distance_m, intrinsics)

@@ -203,7 +203,7 @@ def measure_servoing(profile_name: str = 'baxter_wide', scenes: int = 10, offset
     sequence = GraspSequence(robot, profile)
     home = home_configuration(robot)
     rng = np.random.default_rng([seed, 5])
-    errors, reasons, converged = [], [], []
+    errors, reasons, converged, across_only = [], [], [], []
     try:
         for _ in range(scenes * 5):
             if len(reasons) == scenes:
@@ -230,7 +230,12 @@ def measure_servoing(profile_name: str = 'baxter_wide', scenes: int = 10, offset
                 plan = sequence.plan(target, home)
             except InputError:
                 continue
-            approach = grasp.rotation[:, 0]
+            # lateral = across the approach the arm really takes: the plan may turn the detected approach towards
+            # vertical (tilt limit, reachability), and the loop moves across the executed approach only (the
+            # pre-grasp distance stays). Drawn across the detected approach instead, the "lateral" error of a turned
+            # grasp had a component of up to 1.3 cm along the executed approach that no lateral loop can (or should)
+            # remove, and the error was then measured across the wrong axis too.
+            approach = plan.grasp_rotation[:, 0]
             direction = np.cross(approach, rng.normal(size=3))     # a random direction across the approach
             error = offset_m * direction / np.linalg.norm(direction)
             sim = RobotSim(world, robot, profile, world_T_base, home, position_error_m=world_T_base[:3, :3] @ error)
@@ -243,6 +248,7 @@ def measure_servoing(profile_name: str = 'baxter_wide', scenes: int = 10, offset
             finally:
                 sim.remove()
             reasons.append(result.reason.split(':')[0])
+            across_only.append(result.reason.startswith('centred: across'))
             # the real tool's error after the loop, whether or not the loop declared itself centred (a loop that
             # stops at max_iterations may still have removed most of the offset, or not: both are reported)
             errors.append(1e3 * float(np.linalg.norm(lateral)))
@@ -252,7 +258,9 @@ def measure_servoing(profile_name: str = 'baxter_wide', scenes: int = 10, offset
     errors_array = np.array(errors) if errors else np.array([np.nan])
     centred = errors_array[np.array(converged, bool)] if any(converged) else np.array([np.nan])
     return {'profile': profile_name, 'scenes': len(reasons), 'offset_mm': 1e3 * offset_m,
-            'converged': int(sum(converged)), 'stop_reasons': {r: reasons.count(r) for r in sorted(set(reasons))},
+            'converged': int(sum(converged)),
+            # centred across a long object only: along it the image could not show the error (not corrected)
+            'centred_across_only': int(sum(across_only)), 'stop_reasons': {r: reasons.count(r) for r in sorted(set(reasons))},
             'median_error_mm': float(np.median(centred)), 'max_error_mm': float(np.max(centred)),
             'under_5mm': int(np.sum(errors_array < 5.0)),
             'errors_mm': [round(e, 2) for e in errors], 'centred_flags': converged}
