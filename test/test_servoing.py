@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 
 from deepgrasp_ros.core.robot_profiles import HandCamera
-from deepgrasp_ros.core.servoing import (ServoSettings, SilhouetteReference, hand_camera_pose, observe,
-                                         predicted_centroid, segment_object, servo, unobservable_direction)
+from deepgrasp_ros.core.servoing import (ServoSettings, SilhouetteReference, hand_camera_pose,
+                                         object_points_for_servo, observe, predicted_centroid, segment_object,
+                                         servo, unobservable_direction)
 from deepgrasp_ros.errors import InputError
 
 CAMERA = HandCamera()
@@ -156,6 +157,24 @@ def test_segmentation_by_colour_finds_the_object_only():
     mask = segment_object(noisy, OBJECT_RGB)
     assert (mask & truth).sum() / (mask | truth).sum() > 0.95
     assert observe(noisy, None).visible  # table-distance rule without the object colour
+
+
+def test_object_points_keep_the_outline_where_the_kinect_lost_depth():
+    from deepgrasp_ros.core.rgbd import CameraIntrinsics, project
+    intrinsics = CameraIntrinsics(500.0, 500.0, 32.0, 24.0, 64, 48)
+    mask = np.zeros((48, 64), dtype=bool)
+    mask[10:30, 20:44] = True
+    depth = np.full((48, 64), 1.2)
+    depth[mask] = 1.0
+    depth[10:30, 40:44] = np.nan                 # the Kinect lost the object's right edge band
+    points = object_points_for_servo(mask, depth, intrinsics)
+    assert len(points) == mask.sum()             # every object pixel, the edge band included
+    np.testing.assert_allclose(points[:, 2], 1.0)  # at the depth of the object next to it, not the table's
+    uv = project(points, intrinsics)
+    assert uv[:, 0].max() > 42.5                 # the outline reaches the mask's right edge again
+    assert len(object_points_for_servo(mask, np.full((48, 64), np.nan), intrinsics)) == 0
+    with pytest.raises(InputError, match='same shape'):
+        object_points_for_servo(mask, depth[:10], intrinsics)
 
 
 def test_bad_inputs():

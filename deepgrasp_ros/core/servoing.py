@@ -129,6 +129,30 @@ def observe(image_rgb: np.ndarray, object_rgb=None, table_rgb=TABLE_RGB,
     return Observation(True, count, np.array([cols.mean(), rows.mean()]), touches, mask)
 
 
+def object_points_for_servo(object_mask: np.ndarray, depth: np.ndarray, intrinsics) -> np.ndarray:
+    """The object's 3-D points (camera frame) for the servo reference: every pixel of the Kinect's object mask,
+    those without depth given the depth of the nearest object pixel that has one.
+
+    The Kinect loses depth exactly at an object's outline (edge pixels, projector shadow, grazing walls), mostly on
+    one side of it; the points of only the pixels with depth then predict a silhouette with a band missing on that
+    side, and the best alignment is off by half the band (2-4 px, 1.5-2.5 mm at the pre-grasp, measured in the
+    sim). The outline's depth is close to its neighbours' (the top surface reaches the edge), so filling it from
+    them restores the outline.
+    """
+    from scipy.ndimage import distance_transform_edt
+    from deepgrasp_ros.core.rgbd import backproject
+    mask = np.asarray(object_mask, dtype=bool)
+    depth = np.asarray(depth, dtype=float)
+    if mask.shape != depth.shape:
+        raise InputError(f'object mask {mask.shape} and depth image {depth.shape} must have the same shape')
+    valid = mask & np.isfinite(depth) & (depth > 0)
+    if not valid.any():
+        return np.zeros((0, 3))
+    _, (near_rows, near_cols) = distance_transform_edt(~valid, return_indices=True)
+    rows, cols = np.nonzero(mask)
+    return backproject(cols, rows, depth[near_rows[rows, cols], near_cols[rows, cols]], intrinsics)
+
+
 def _rasterise(points_camera: np.ndarray, intrinsics, margin_px: int, close_px: int) -> np.ndarray | None:
     """Projected points as a filled silhouette on a canvas `margin_px` larger than the image on every side."""
     import cv2

@@ -190,8 +190,8 @@ def measure_servoing(profile_name: str = 'baxter_wide', scenes: int = 10, offset
     from deepgrasp_ros.core.grasp_pose import grasp_pose_from_rectangle
     from deepgrasp_ros.core.grasp_sequence import GraspSequence, GraspTarget
     from deepgrasp_ros.core.kinematics import home_configuration, load_robot
-    from deepgrasp_ros.core.rgbd import backproject
     from deepgrasp_ros.core.robot_profiles import load_robot_profile
+    from deepgrasp_ros.core.servoing import object_points_for_servo
     from deepgrasp_ros.core.transforms import transform_points
     from deepgrasp_ros.sim.world import SimWorld
 
@@ -220,10 +220,8 @@ def measure_servoing(profile_name: str = 'baxter_wide', scenes: int = 10, offset
                 continue
             base_T_camera = base_T_world @ frame.world_T_camera
             grasp = pose.transformed(base_T_camera)
-            mask = (frame.labels == positives[0].object_label) & np.isfinite(frame.depth)
-            rows, cols = np.nonzero(mask)
-            points = transform_points(base_T_camera,
-                                      backproject(cols, rows, frame.depth[rows, cols], frame.intrinsics))
+            mask = frame.labels == positives[0].object_label
+            points = transform_points(base_T_camera, object_points_for_servo(mask, frame.depth, frame.intrinsics))
             target = GraspTarget(grasp.position, grasp.rotation, object_points=points,
                                  object_rgb=frame.color[mask].mean(axis=0))
             try:
