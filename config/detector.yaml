@@ -6,6 +6,10 @@
 # at least object_fraction of the rectangle lies on the object mask dilated by mask_dilation_px and all four corners
 # lie inside the image. Width = opening (closing direction, p1->p2), height = plate length, both in pixels.
 # Angles 0..165 are the paper's 15..180 (angles >= 180 mirror grasps already tested).
+# opening_m: [closed, open] width of the profile's gripper in metres (the robots' gripper settings, robots.yaml).
+# Deliberate addition: the paper's pixel sizes assume one camera distance; with it, only the widths whose opening
+# (width x object depth / fx) the gripper can make are searched. The dataset profile has none: it is the original
+# search that Table III is measured with.
 
 defaults:
   angles_deg: [0, 15, 30, 45, 60, 75, 90, 105, 120, 135, 150, 165]
@@ -25,13 +29,18 @@ profiles:
     description: Baxter thin gripper setting (open 4 cm, closed 0 cm); paper Fig. 9, 10..40 px in 10 px steps
     heights_px: [10, 20, 30, 40]
     widths_px: [10, 20, 30, 40]
+    opening_m: [0.0, 0.04]
+    reference_depth_m: 0.525
   baxter_wide:
     description: Baxter wide gripper setting (open 8 cm, closed 4 cm); paper Fig. 9, 40..100 px in 20 px steps
     heights_px: [40, 60, 80, 100]
     widths_px: [40, 60, 80, 100]
+    opening_m: [0.04, 0.08]
+    reference_depth_m: 0.525
   pr2:
     # The paper gives no separate PR2 search space; its gripper opens to 8 cm and closes fully, so it spans both
     # Baxter settings: the dataset search extended to 100 px openings.
     description: PR2 gripper (open 8 cm, closes fully); the dataset search with openings up to 100 px
     heights_px: [10, 20, 30, 40, 50, 60, 70, 80, 90]
     widths_px: [10, 20, 30, 40, 50, 60, 70, 80, 90, 100]
+    opening_m: [0.0, 0.08]

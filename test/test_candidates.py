@@ -6,7 +6,8 @@ import math
 import numpy as np
 import pytest
 
-from deepgrasp_ros.core.candidates import (available_profiles, check_image_fits, iterate_candidates, load_profile,
+from deepgrasp_ros.core.candidates import (available_profiles, check_image_fits, for_object_depth,
+                                           iterate_candidates, load_profile,
                                            search_region)
 from deepgrasp_ros.core.features import FeatureBatch, RotatedCanvas, extract_features, prepare_frame
 from deepgrasp_ros.core.rectangles import rectangle_params
@@ -42,6 +43,29 @@ def test_profiles_match_the_paper():
     assert all(w >= h for h, w in wide.sizes())
     with pytest.raises(InputError, match='unknown search profile'):
         load_profile('robotiq')
+
+
+def test_gripper_profiles_keep_their_size_in_metres_at_any_depth():
+    fx = 525.0
+    mask = np.ones((8, 8), bool)
+    for depth_m in (0.6, 0.9, 1.3):
+        depth = np.full((8, 8), depth_m, np.float32)
+        depth[0, 0] = np.nan   # holes do not matter: the median valid depth counts
+        for name, (closed, opened) in (('baxter_thin', (0.0, 0.04)), ('baxter_wide', (0.04, 0.08)),
+                                       ('pr2', (0.0, 0.08))):
+            profile = for_object_depth(load_profile(name), depth, mask, fx)
+            assert profile.opening_m is None and profile.sizes()
+            openings = [w * depth_m / fx for _, w in profile.sizes()]
+            assert closed - 1e-9 <= min(openings) and max(openings) <= opened + 1e-9, (name, depth_m, openings)
+    thin = for_object_depth(load_profile('baxter_thin'), np.full((8, 8), 1.05, np.float32), mask, fx)
+    assert thin.widths_px == (5, 10, 15, 20) and thin.scan_step_px == 5   # half the paper's sizes at twice 0.525 m
+    dataset = load_profile('dataset')
+    assert for_object_depth(dataset, np.full((8, 8), 1.3, np.float32), mask, fx) is dataset
+    unscaled = load_profile('baxter_wide', reference_depth_m=None)
+    with pytest.raises(InputError, match='at the object.s depth of 1.30 m'):
+        for_object_depth(unscaled, np.full((8, 8), 1.3, np.float32), mask, fx)
+    with pytest.raises(InputError, match='opening_m must be'):
+        load_profile('pr2', opening_m=[0.08, 0.02])
 
 
 def test_candidates_cover_the_object_by_half_and_stay_in_the_image():

@@ -153,11 +153,21 @@ def test_window_scoring_equals_the_full_feature_path(scene, model):
 
 
 def test_gripper_profile_constrains_the_search(scene, model):
+    """Baxter thin: the paper's 10..40 px at 0.525 m, scaled to the bar's depth, and never an opening over 4 cm."""
     color, depth, mask = scene
+    z = float(np.median(depth[mask]))
+    fx = CameraIntrinsics.kinect_default().scaled(depth.shape[1], depth.shape[0]).fx
+    scaled = {int(round(w * 0.525 / z)) for w in (10, 20, 30, 40)}
     thin = GraspDetector(model, 'baxter_thin').detect(color, depth, mask=mask, top_k=20)
+    assert len(thin.rectangles) == 20
     for corners in thin.rectangles:
         _, _, _, width, height = rectangle_params(corners)
-        assert round(width) in (10, 20, 30, 40) and round(height) <= round(width)
+        assert round(width) in scaled and round(height) <= round(width)
+        assert width * z / fx <= 0.04 + 1e-9, 'an opening the thin gripper cannot make'
+    # the same search without the metric keys is the paper's pixel grid
+    plain = GraspDetector(model, load_profile('baxter_thin', opening_m=None, reference_depth_m=None))
+    for corners in plain.detect(color, depth, mask=mask, top_k=20).rectangles:
+        assert round(rectangle_params(corners)[3]) in (10, 20, 30, 40)
 
 
 def test_chance_mode_needs_no_model_and_is_seeded(scene):

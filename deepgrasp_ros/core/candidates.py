@@ -9,7 +9,7 @@ original's test against the rotated crop's valid region) and the image.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Iterator
 
 import numpy as np
@@ -34,10 +34,23 @@ class SearchProfile:
     crop_padding_px: int = 20
     top_t: int = 100
     description: str = ''
+    # (closed, open) width of the gripper in metres, or None: openings (rectangle widths) outside it at the
+    # object's depth are not searched (`for_object_depth`). Deliberate addition: the paper's pixel sizes encode
+    # the gripper for one camera distance; a camera 0.6..1.3 m away needs the metric bound.
+    opening_m: tuple[float, float] | None = None
+    # depth (m) at which heights_px / widths_px hold, or None: the sizes are scaled by reference / object depth
+    # (`for_object_depth`), so that a profile keeps its size in metres wherever the camera is
+    reference_depth_m: float | None = None
 
     def __post_init__(self):
         if not self.angles_deg or not self.heights_px or not self.widths_px:
             raise InputError(f'search profile {self.name!r} needs non-empty angles_deg, heights_px and widths_px')
+        if self.opening_m is not None and not (len(self.opening_m) == 2 and 0 <= self.opening_m[0] < self.opening_m[1]):
+            raise InputError(f'search profile {self.name!r}: opening_m must be [closed, open] metres with '
+                             f'0 <= closed < open, got {list(self.opening_m)}')
+        if self.reference_depth_m is not None and not self.reference_depth_m > 0:
+            raise InputError(f'search profile {self.name!r}: reference_depth_m must be positive metres, got '
+                             f'{self.reference_depth_m}')
         if min(self.heights_px) < 1 or min(self.widths_px) < 1 or self.scan_step_px < 1:
             raise InputError(f'search profile {self.name!r}: sizes and scan step must be positive integers')
         if not self.sizes():
@@ -83,10 +96,48 @@ def load_profile(name: str = 'dataset', **overrides) -> SearchProfile:
     unknown = set(merged) - known
     if unknown:
         raise InputError(f'search profile {name!r} has unknown keys {sorted(unknown)} in config/{PROFILE_FILE}')
-    for key in ('angles_deg', 'heights_px', 'widths_px'):
-        if key in merged:
+    for key in ('angles_deg', 'heights_px', 'widths_px', 'opening_m'):
+        if merged.get(key) is not None:
             merged[key] = tuple(merged[key])
     return SearchProfile(name=name, **merged)
+
+
+MIN_SCALED_STEP_PX = 3   # a scaled scan step never goes below this (the candidate count grows as 1 / step^2)
+
+
+def for_object_depth(profile: SearchProfile, depth_m: np.ndarray, object_mask: np.ndarray,
+                     fx: float) -> SearchProfile:
+    """The profile as it applies to an object at its depth: sizes scaled from `reference_depth_m`, and only the
+    widths whose opening in metres the gripper can make (`opening_m`).
+
+    A rectangle of w px at depth z asks for an opening of w z / fx metres; the object's median valid depth stands
+    for z (objects are a few cm deep, the camera 0.6..1.3 m away). Profiles with neither key, and objects without
+    valid depth, are returned unchanged.
+    """
+    if profile.opening_m is None and profile.reference_depth_m is None:
+        return profile
+    values = depth_m[np.asarray(object_mask, bool) & np.isfinite(depth_m) & (depth_m > 0)]
+    if values.size == 0:
+        return profile
+    z = float(np.median(values))
+    heights, widths, step = profile.heights_px, profile.widths_px, profile.scan_step_px
+    if profile.reference_depth_m is not None:   # the scan step too: the same search, seen from farther away
+        scale = profile.reference_depth_m / z
+        heights = tuple(sorted({max(1, int(round(h * scale))) for h in heights}))
+        widths = tuple(sorted({max(1, int(round(w * scale))) for w in widths}))
+        step = max(MIN_SCALED_STEP_PX, int(round(step * scale)))
+    if profile.opening_m is not None:
+        closed, opened = profile.opening_m
+        widths = tuple(w for w in widths if closed * fx / z <= w <= opened * fx / z)
+    sizes = [(h, w) for h in heights for w in widths if w > h or (w == h and profile.width_at_least_height)]
+    if not sizes:
+        closed, opened = profile.opening_m or (0.0, float('inf'))
+        raise InputError(f'at the object\'s depth of {z:.2f} m profile {profile.name!r} has no rectangle the gripper '
+                         f'can open to ({100 * closed:.0f}..{100 * opened:.0f} cm = {closed * fx / z:.0f}..'
+                         f'{opened * fx / z:.0f} px; searched widths {list(widths)} px, heights {list(heights)} px); '
+                         f'move the camera or use another profile')
+    return replace(profile, heights_px=heights, widths_px=widths, scan_step_px=step, opening_m=None,
+                   reference_depth_m=None)
 
 
 @dataclass

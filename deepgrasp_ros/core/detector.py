@@ -372,6 +372,18 @@ class GraspDetector:
             raise InputError(f'no object found {hint}: put an object in view or check the background capture')
         return result.labels == 1, result.method
 
+    def _profile_for(self, depth, object_mask, intrinsics):
+        """The search profile for this frame: a profile with a metric gripper opening searches only the widths the
+        gripper can open to at the object's depth (candidates.for_object_depth)."""
+        if self.profile.opening_m is None:
+            return self.profile
+        from deepgrasp_ros.core.candidates import for_object_depth
+        from deepgrasp_ros.core.rgbd import CameraIntrinsics
+
+        if intrinsics is None:
+            intrinsics = CameraIntrinsics.kinect_default().scaled(depth.shape[1], depth.shape[0])
+        return for_object_depth(self.profile, depth, object_mask, float(intrinsics.fx))
+
     def detect(self, color, depth, mask=None, intrinsics=None, top_k: int = 1, background_color=None,
                background_depth=None, mode: str | None = None, heatmap: bool = False) -> DetectionResult:
         """Best-first grasp rectangles of the (largest) object. See the class and module docstrings."""
@@ -404,6 +416,7 @@ class GraspDetector:
         t0 = time.perf_counter()
         object_mask, method = self.object_mask(color, depth, mask, intrinsics, background_color, background_depth)
         region = search_region(object_mask, self.profile)
+        profile = self._profile_for(depth, region.object_mask, intrinsics)
         timing['segmentation'] = (time.perf_counter() - t0) * 1e3
         need_small = any(m in ('cascade', 'single_small') for m in modes)
         need_large_all = any(m in ('exhaustive', 'single_large') for m in modes)
@@ -421,7 +434,7 @@ class GraspDetector:
         heat = {'angle_index': [], 'left': [], 'right': [], 'score': []} if heatmap else None
         scorer = WindowScorer(self.model) if need_features and WindowScorer.supports(self.model) else None
         nets = [net for net, needed in (('small', need_small), ('large', need_large_all)) if needed]
-        for angle in iterate_candidates(frame, region, self.profile):
+        for angle in iterate_candidates(frame, region, profile):
             for chunk in _chunks(angle.boxes, CHUNK):
                 corners = np.concatenate([b.corners for b in chunk])
                 total += len(corners)
