@@ -137,9 +137,14 @@ class DemoRunner:
         self.world = SimWorld(seed=seed, objects=objects, n_objects=1)
         self.rng = np.random.default_rng([seed, 8])
         from deepgrasp_ros.core.candidates import load_profile
-        search = load_profile(self.profile.detection_profile)
-        # control rectangle: the profile's widest opening and middle plate length (a fixed size, as in the paper)
-        self.control_size = (float(max(search.widths_px)), float(np.median(search.heights_px)))
+        self.search = load_profile(self.profile.detection_profile)
+
+    def control_size(self, frame, mask) -> tuple[float, float]:
+        """The control rectangle: the profile's widest opening and middle plate length (a fixed size, as in the
+        paper), as the profile applies at the object's depth (the learned detector's search does the same)."""
+        from deepgrasp_ros.core.candidates import for_object_depth
+        search = for_object_depth(self.search, frame.depth, mask, float(frame.intrinsics.fx))
+        return float(max(search.widths_px)), float(np.median(search.heights_px))
 
     def _load_detector(self, model: str, mode: str):
         from deepgrasp_ros.core.detector import GraspDetector, load_detector
@@ -198,7 +203,7 @@ class DemoRunner:
                 candidates = list(zip(detection.rectangles, [float(s) for s in detection.scores]))
             else:
                 from deepgrasp_ros.core.detection_metrics import control_rectangle
-                candidates = [(control_rectangle(mask, *self.control_size), None)]
+                candidates = [(control_rectangle(mask, *self.control_size(frame, mask)), None)]
         except InputError as error:
             result.stage, result.reason = 'detection', str(error)
             return result
