@@ -22,12 +22,13 @@ BOX_TOP = 0.04
 OBJECT_RGB = np.array([200, 40, 30], dtype=np.uint8)
 
 
-def render(camera_position, camera_rotation, box_centre=(0.0, 0.0), box_angle=0.3, box_half=BOX_HALF):
+def render(camera_position, camera_rotation, box_centre=(0.0, 0.0), box_angle=0.3, box_half=BOX_HALF,
+           top=BOX_TOP):
     """Colour image of the box top (at z = BOX_TOP) and the table (z = 0) from a camera looking down."""
     u, v = np.meshgrid(np.arange(INTRINSICS.width), np.arange(INTRINSICS.height))
     rays = np.stack([(u - INTRINSICS.cx) / INTRINSICS.fx, (v - INTRINSICS.cy) / INTRINSICS.fy,
                      np.ones_like(u, dtype=float)], axis=-1) @ camera_rotation.T
-    t = (BOX_TOP - camera_position[2]) / rays[..., 2]
+    t = (top - camera_position[2]) / rays[..., 2]
     hit = camera_position[:2] + t[..., None] * rays[..., :2] - np.asarray(box_centre)
     c, s = np.cos(box_angle), np.sin(box_angle)
     local = np.stack([c * hit[..., 0] + s * hit[..., 1], -s * hit[..., 0] + c * hit[..., 1]], axis=-1)
@@ -37,12 +38,12 @@ def render(camera_position, camera_rotation, box_centre=(0.0, 0.0), box_angle=0.
     return image
 
 
-def box_points(box_centre=(0.0, 0.0), box_angle=0.3, n=40, box_half=BOX_HALF):
+def box_points(box_centre=(0.0, 0.0), box_angle=0.3, n=40, box_half=BOX_HALF, top=BOX_TOP):
     a, b = np.meshgrid(np.linspace(-1, 1, n), np.linspace(-1, 1, n))
     local = np.stack([a.ravel() * box_half[0], b.ravel() * box_half[1]], axis=1)
     c, s = np.cos(box_angle), np.sin(box_angle)
     world = local @ np.array([[c, s], [-s, c]]) + np.asarray(box_centre)
-    return np.column_stack([world, np.full(len(world), BOX_TOP)])
+    return np.column_stack([world, np.full(len(world), top)])
 
 
 # Baxter tool pointing straight down, pre-grasp 10 cm above the box top
@@ -142,6 +143,60 @@ def test_servo_on_a_long_object_corrects_across_it_and_keeps_the_arm_along_it():
     assert abs(error[0] - arm_error[0]) < 0.002  # along: left as the arm put it
 
 
+class ErringArm:
+    """A kinematic Baxter arm whose tool is really `error` (base frame) off where it thinks; its hand camera
+    (the profile's: beside the fingers, turned to the grasp) sees a flat bar on the table."""
+
+    def __init__(self, robot, profile, q, error, bar_centre, bar_half, top):
+        self.robot, self.camera, self.q, self.error = robot, profile.hand_camera, np.asarray(q, float), error
+        self.bar = dict(box_centre=bar_centre, box_angle=0.0, box_half=bar_half, top=top)
+
+    def joint_positions(self):
+        return self.q.copy()
+
+    def execute(self, trajectory):
+        self.q = trajectory.end
+        return True
+
+    def tool_position(self):
+        return self.robot.forward_kinematics(self.q)[0] + self.error
+
+    def hand_image(self):
+        position, rotation = self.robot.forward_kinematics(self.q)
+        cam_p, cam_r = hand_camera_pose(position + self.error, rotation, 'baxter', self.camera.back_offset_m,
+                                        self.camera.side_offset_m, self.camera.look_at_m)
+        return render(cam_p, cam_r, **self.bar)
+
+
+@pytest.mark.parametrize('along_mm', [12.0, -15.0])
+def test_a_bar_through_the_close_view_is_centred_along_it_from_further_back(along_mm):
+    """The close loop can only centre across the bar; the look from further back sees its ends and removes the
+    error along it too, and the arm ends at the corrected pre-grasp."""
+    from deepgrasp_ros.core.grasp_sequence import GraspSequence, GraspTarget
+    from deepgrasp_ros.core.kinematics import load_robot
+    from deepgrasp_ros.core.robot_profiles import load_robot_profile
+    profile = load_robot_profile('baxter_wide')
+    robot = load_robot('baxter')
+    ws = robot.definition.workspace
+    table = robot.definition.table_height
+    top = table + 0.006                           # a flat bar: its walls hardly show
+    grasp = np.array([np.mean(ws['x']), np.mean(ws['y']), top])
+    down = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])   # approach -z, closing +y
+    bar_half = np.array([0.11, 0.012])            # 22 cm along x (the plate direction): longer than the close view
+    sequence = GraspSequence(robot, profile)
+    home = robot.solve_ik(grasp + [0, 0, 0.25], robot.forward_kinematics(robot.mid_range)[1]).q
+    target = GraspTarget(grasp, down, object_points=box_points(grasp[:2], 0.0, 120, bar_half, top),
+                         object_rgb=OBJECT_RGB)
+    plan = sequence.plan(target, home)
+    error = np.array([along_mm / 1000.0, 0.01, 0.0])          # along the bar and 1 cm across it
+    arm = ErringArm(robot, profile, plan.q_pre_grasp, error, grasp[:2], bar_half, top)
+    result, correction = sequence._servo(plan, arm)
+    assert result.converged and result.reason.startswith('centred: looked again'), result.reason
+    remaining = arm.tool_position() - plan.pre_grasp
+    assert np.linalg.norm(remaining[:2]) < 0.003, remaining
+    np.testing.assert_allclose(correction[:2], -error[:2], atol=0.003)
+
+
 def test_servo_reports_failed_move():
     planned_cam_p, cam_r = hand_camera_pose(PLANNED_TOOL + [0.02, 0, 0], TOOL_ROTATION, 'baxter', 0.12)
     image = render(planned_cam_p, cam_r)
@@ -197,4 +252,5 @@ def test_servo_in_the_simulator_20_scenes():
     from deepgrasp_ros.sim.robot_sim import measure_servoing
     report = measure_servoing('baxter_wide', scenes=20, offset_m=0.02, seed=1)
     assert report['converged'] >= 18
-    assert report['under_5mm'] >= 0.8 * report['scenes']
+    # the acceptance (issue 8): from 2 cm, under 5 mm in (nearly) every scene; measured: 20 of 20 (seed 1 and 2)
+    assert report['under_5mm'] >= 0.9 * report['scenes']

@@ -329,32 +329,65 @@ class GraspSequence:
         return SequenceResult(bool(held), 'done', reason, True, servo_result, plan.advance_m, events, plan)
 
     def _servo(self, plan: GraspPlan, arm: ArmInterface) -> tuple[ServoResult, np.ndarray]:
-        """Run the hand-camera loop at the pre-grasp; returns the result and the total base-frame correction."""
+        """Run the hand-camera loop at the pre-grasp; returns the result and the total base-frame correction.
+
+        Where the object runs through the close view (a long bottle), the loop can only centre across it; then it
+        looks once more from `look_back_m` further back along the approach, where the object's ends are in view,
+        and comes back to the corrected pre-grasp (a real arm's error changes little over those centimetres). If
+        that look fails, the close loop's across-only correction stands.
+        """
+        approach = plan.grasp_rotation[:, 0]
+        state = {'correction': np.zeros(3)}
+        result = self._servo_from(plan, arm, plan.pre_grasp, state)
+        back = self.servo_settings.look_back_m
+        if not (back > 0 and result.converged and result.reason.startswith('centred: across')):
+            return result, state['correction']
+        close_correction = state['correction'].copy()
+        if not self._move_tool(arm, plan, plan.pre_grasp - back * approach + close_correction):
+            return result, close_correction            # cannot back off: the arm is still at the pre-grasp
+        far = self._servo_from(plan, arm, plan.pre_grasp - back * approach, state)
+        if not far.converged:
+            state['correction'] = close_correction
+        if not self._move_tool(arm, plan, plan.pre_grasp + state['correction']):
+            return ServoResult(False, 'move_failed: the arm could not come back to the pre-grasp after looking from '
+                               f'{100 * back:.0f} cm further back', result.iterations + far.iterations,
+                               far.error_px, far.error_m, result.corrections_m + far.corrections_m), state['correction']
+        if not far.converged:
+            return result, state['correction']
+        reason = (f'centred: looked again from {100 * back:.0f} cm further back (the object runs through the close '
+                  'view)' + ('' if far.reason == 'centred' else f'; there {far.reason.split(": ", 1)[1]}'))
+        return ServoResult(True, reason, result.iterations + far.iterations, far.error_px, far.error_m,
+                           result.corrections_m + far.corrections_m), state['correction']
+
+    def _move_tool(self, arm: ArmInterface, plan: GraspPlan, goal: np.ndarray) -> bool:
+        """A straight tool line to `goal` (base frame) at the plan's tool rotation."""
+        try:
+            path = plan_cartesian_line(self.robot, arm.joint_positions(), goal, plan.tool_rotation, step_m=0.005)
+        except PlanningError:
+            return False
+        return bool(arm.execute(path))
+
+    def _servo_from(self, plan: GraspPlan, arm: ArmInterface, planned_tool: np.ndarray, state: dict) -> ServoResult:
+        """One servo loop with the arm (nominally) at `planned_tool` plus state['correction'], which it updates."""
         robot, camera = self.robot, self.profile.hand_camera
         intrinsics = camera.intrinsics()
-        cam_p, cam_r = hand_camera_pose(plan.pre_grasp, plan.tool_rotation, robot.name, camera.back_offset_m,
+        cam_p, cam_r = hand_camera_pose(planned_tool, plan.tool_rotation, robot.name, camera.back_offset_m,
                                         camera.side_offset_m, camera.look_at_m)
         approach = plan.grasp_rotation[:, 0]
         reference = None
         if plan.target.object_points is not None and len(plan.target.object_points):
             points = extrude_to_table(plan.target.object_points, self.table_height)
             reference = SilhouetteReference((points - cam_p) @ cam_r, intrinsics)
-        state = {'correction': np.zeros(3)}
 
         def move(delta_camera: np.ndarray) -> bool:
             delta = cam_r @ delta_camera
             delta = delta - delta.dot(approach) * approach   # lateral only: the pre-grasp distance stays 10 cm
-            goal = plan.pre_grasp + state['correction'] + delta
-            try:
-                path = plan_cartesian_line(robot, arm.joint_positions(), goal, plan.tool_rotation, step_m=0.005)
-            except PlanningError:
-                return False
-            if not arm.execute(path):
+            if not self._move_tool(arm, plan, planned_tool + state['correction'] + delta):
                 return False
             state['correction'] = state['correction'] + delta
             return True
 
-        distance = float(np.linalg.norm(plan.pre_grasp + self.settings.pre_grasp_distance_m * approach - cam_p))
-        result = servo(arm.hand_image, move, intrinsics, distance,
-                       None, plan.target.object_rgb, settings=self.servo_settings, reference=reference)
-        return result, state['correction']
+        grasp_point = plan.pre_grasp + self.settings.pre_grasp_distance_m * approach
+        distance = float(np.linalg.norm(grasp_point - cam_p))
+        return servo(arm.hand_image, move, intrinsics, distance,
+                     None, plan.target.object_rgb, settings=self.servo_settings, reference=reference)

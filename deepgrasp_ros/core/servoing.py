@@ -12,10 +12,14 @@ centre the object. Here:
   camera at that pose as a silhouette; the error is the shift that best aligns the observed mask with it.
   Deliberate difference from the paper's "centre the object": the grasp point need not be the object's centre (a
   handle, a rim), and centring the object would move the gripper off the detected grasp. Without a prediction the image centre is used (the paper's rule);
+  The points are every pixel of the Kinect's object mask, depth holes filled from the nearest object pixel
+  (object_points_for_servo): the Kinect loses depth along one side of the outline, and a reference missing that
+  band pulls the alignment towards it;
 * the aperture problem: an object that runs through the whole view (a long bottle across the image) shows no
   shift along its axis, and fitting the silhouette along it only fits noise (the loop used to run off by 4 cm on
   such a scene); that direction is found from the mask's edges (unobservable_direction) and not corrected, the
-  loop reports 'centred: across the object only ...';
+  loop reports 'centred: across the object only ...'. GraspSequence then looks once more from further back
+  (ServoSettings.look_back_m), where the object's ends are in view;
 * the correction: pixel error times depth over focal length, a proportional step (gain < 1) along the hand
   camera's x and y (both perpendicular to the approach), repeated until the error is under tolerance.
 
@@ -47,6 +51,9 @@ class ServoSettings:
     min_object_pixels: int = 40
     max_step_m: float = 0.03
     colour_threshold: float = 45.0   # RGB distance from the table colour when no object colour is known
+    # when the object runs through the close view (centred across it only), look again from this much further back
+    # along the approach, where its ends are in view (0: do not)
+    look_back_m: float = 0.15
 
 
 @dataclass

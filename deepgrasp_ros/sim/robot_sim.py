@@ -203,7 +203,7 @@ def measure_servoing(profile_name: str = 'baxter_wide', scenes: int = 10, offset
     sequence = GraspSequence(robot, profile)
     home = home_configuration(robot)
     rng = np.random.default_rng([seed, 5])
-    errors, reasons, converged, across_only = [], [], [], []
+    errors, reasons, converged, across_only, looked_back = [], [], [], [], []
     try:
         for _ in range(scenes * 5):
             if len(reasons) == scenes:
@@ -247,6 +247,7 @@ def measure_servoing(profile_name: str = 'baxter_wide', scenes: int = 10, offset
                 sim.remove()
             reasons.append(result.reason.split(':')[0])
             across_only.append(result.reason.startswith('centred: across'))
+            looked_back.append(result.reason.startswith('centred: looked again'))
             # the real tool's error after the loop, whether or not the loop declared itself centred (a loop that
             # stops at max_iterations may still have removed most of the offset, or not: both are reported)
             errors.append(1e3 * float(np.linalg.norm(lateral)))
@@ -257,8 +258,9 @@ def measure_servoing(profile_name: str = 'baxter_wide', scenes: int = 10, offset
     centred = errors_array[np.array(converged, bool)] if any(converged) else np.array([np.nan])
     return {'profile': profile_name, 'scenes': len(reasons), 'offset_mm': 1e3 * offset_m,
             'converged': int(sum(converged)),
-            # centred across a long object only: along it the image could not show the error (not corrected)
-            'centred_across_only': int(sum(across_only)), 'stop_reasons': {r: reasons.count(r) for r in sorted(set(reasons))},
+            # a long object ran through the close view: centred from further back / across it only (along it the
+            # image could not show the error, not corrected)
+            'looked_back': int(sum(looked_back)), 'centred_across_only': int(sum(across_only)), 'stop_reasons': {r: reasons.count(r) for r in sorted(set(reasons))},
             'median_error_mm': float(np.median(centred)), 'max_error_mm': float(np.max(centred)),
             'under_5mm': int(np.sum(errors_array < 5.0)),
             'errors_mm': [round(e, 2) for e in errors], 'centred_flags': converged}
