@@ -189,7 +189,6 @@ class DemoRunner:
     def attempt(self, method: str, frame, background, mask, arm_error) -> Attempt:
         from deepgrasp_ros.core.grasp_pose import grasp_pose_from_rectangle
         from deepgrasp_ros.core.grasp_sequence import GraspTarget
-        from deepgrasp_ros.core.rgbd import backproject
         from deepgrasp_ros.core.transforms import transform_points
         from deepgrasp_ros.sim.robot_sim import RobotSim
 
@@ -221,8 +220,8 @@ class DemoRunner:
             return result
         base_T_camera = self.base_T_world @ frame.world_T_camera   # the sim's exact extrinsic
         base_pose = pose.transformed(base_T_camera, self.robot.base_frame)
-        rows, cols = np.nonzero(mask & np.isfinite(frame.depth))
-        points = transform_points(base_T_camera, backproject(cols, rows, frame.depth[rows, cols], frame.intrinsics))
+        from deepgrasp_ros.core.servoing import object_points_for_servo
+        points = transform_points(base_T_camera, object_points_for_servo(mask, frame.depth, frame.intrinsics))
         target = GraspTarget(base_pose.position, base_pose.rotation, object_points=points,
                              object_rgb=frame.color[mask].mean(axis=0))
         sim = RobotSim(self.world, self.robot, self.profile, self.world_T_base, self.home,

@@ -318,7 +318,7 @@ class ArmExecutorNode(Node):
 
     def _add_object_appearance(self, target, pose: PoseStamped) -> None:
         """Object points (base frame) and mean colour from the frame the grasp was detected in, for servoing."""
-        from deepgrasp_ros.core.rgbd import backproject, project
+        from deepgrasp_ros.core.rgbd import project
         from deepgrasp_ros.core.transforms import transform_points
         try:
             frame = common.decode_frame(self.camera.messages_at(common.stamp_to_seconds(pose.header.stamp)),
@@ -337,9 +337,12 @@ class ArmExecutorNode(Node):
             label = 1   # the grasp point is beside the object: the detector searched the largest one (label 1)
         if not np.any(frame.labels == label):
             return
-        mask = (frame.labels == label) & np.isfinite(frame.depth)
-        rows, cols = np.nonzero(mask)
-        points = backproject(cols, rows, frame.depth[rows, cols], frame.intrinsics)
+        from deepgrasp_ros.core.servoing import object_points_for_servo
+        mask = frame.labels == label
+        # every object pixel, the Kinect's holes along the outline filled from their neighbours (see the function)
+        points = object_points_for_servo(mask, frame.depth, frame.intrinsics)
+        if len(points) == 0:
+            return
         target.object_points = transform_points(self.base_T_camera, points)
         target.object_rgb = frame.color[mask].mean(axis=0)
 
