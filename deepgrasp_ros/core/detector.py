@@ -314,18 +314,10 @@ class _TopPool:
 
 def validate_frame(color, depth) -> tuple[np.ndarray, np.ndarray]:
     """Colour (H, W, 3) uint8 RGB and depth (H, W) float32 metres with at least some valid pixels, same size."""
-    color = np.asarray(color)
-    depth = np.asarray(depth)
-    if color.ndim != 3 or color.shape[2] != 3:
-        raise InputError(f'colour image must be (H, W, 3) RGB; got shape {color.shape}')
-    if depth.ndim != 2:
-        raise InputError(f'depth image must be (H, W) metres; got shape {depth.shape}')
-    if color.shape[:2] != depth.shape:
-        raise InputError(f'colour image is {color.shape[1]}x{color.shape[0]} but depth is {depth.shape[1]}x'
-                         f'{depth.shape[0]} (width x height); they must be registered to the same size')
+    from deepgrasp_ros.core.rgbd import check_registered_rgbd
+
+    color, depth = check_registered_rgbd(color, depth)
     depth = depth.astype(np.float32, copy=False)
-    if not np.any(np.isfinite(depth) & (depth > 0)):
-        raise InputError('depth image has no valid pixel (all NaN or <= 0): check the depth encoding and units')
     if color.dtype != np.uint8:
         color = np.clip(color, 0, 255).astype(np.uint8)
     return color, depth

@@ -155,20 +155,12 @@ def _fill_invalid(depth: np.ndarray, valid: np.ndarray) -> np.ndarray:
 
 def prepare_frame(color_rgb, depth_m) -> PreparedFrame:
     """Colour (H, W, 3) RGB (uint8 or 0..255 float) and depth (H, W) metres (NaN or <= 0 invalid) -> PreparedFrame."""
-    from deepgrasp_ros.core.rgbd import rgb_to_yuv
+    from deepgrasp_ros.core.rgbd import check_registered_rgbd, rgb_to_yuv
 
-    color = np.asarray(color_rgb)
-    depth = np.asarray(depth_m, dtype=np.float64)
-    if color.ndim != 3 or color.shape[2] != 3:
-        raise InputError(f'colour image must be (H, W, 3) RGB; got shape {color.shape}')
-    if depth.ndim != 2:
-        raise InputError(f'depth image must be (H, W) in metres; got shape {depth.shape}')
-    if color.shape[:2] != depth.shape:
-        raise InputError(f'colour image is {color.shape[1]}x{color.shape[0]} but depth is {depth.shape[1]}x'
-                         f'{depth.shape[0]} (width x height); register the depth to the colour camera first')
+    color, depth = check_registered_rgbd(color_rgb, np.asarray(depth_m, dtype=np.float64))
     valid = np.isfinite(depth) & (depth > 0)
     if valid.sum() < 2:
-        raise InputError('depth image has no valid pixel (all NaN or <= 0): check the depth encoding and units')
+        raise InputError('depth image has only one valid pixel: check the depth encoding and units')
     height_mm = np.where(valid, depth * DEPTH_SCALE_MM, 0.0)
     height_mm, valid = _remove_outliers(height_mm, valid)
     height_mm = _fill_invalid(height_mm, valid)

@@ -289,6 +289,24 @@ def depth_from_pointcloud_file(path: str | os.PathLike, width: int = CORNELL_WID
 # colour
 
 
+def check_registered_rgbd(color, depth) -> tuple[np.ndarray, np.ndarray]:
+    """(color, depth) as arrays once they are a (H, W, 3) RGB image and a (H, W) depth image of the same size, and
+    the depth has a valid pixel (finite, > 0); InputError saying what to fix otherwise. One check for every entry
+    point that takes a frame (detector, feature extraction), so that each refuses the same frames alike."""
+    color = np.asarray(color)
+    depth = np.asarray(depth)
+    if color.ndim != 3 or color.shape[2] != 3:
+        raise InputError(f'colour image must be (H, W, 3) RGB; got shape {color.shape}')
+    if depth.ndim != 2:
+        raise InputError(f'depth image must be (H, W) metres; got shape {depth.shape}')
+    if color.shape[:2] != depth.shape:
+        raise InputError(f'colour image is {color.shape[1]}x{color.shape[0]} but depth is {depth.shape[1]}x'
+                         f'{depth.shape[0]} (width x height); they must be registered to the same size')
+    if not np.any(np.isfinite(depth) & (depth > 0)):
+        raise InputError('depth image has no valid pixel (all NaN or <= 0): check the depth encoding and units')
+    return color, depth
+
+
 def rgb_to_yuv(rgb) -> np.ndarray:
     """(..., 3) RGB on 0..255 -> float32 (..., 3) Y, U, V with the paper's coefficients (unscaled, no offset)."""
     array = np.asarray(rgb)
