@@ -25,6 +25,12 @@ profiles:
     description: the original code's default search for the Cornell dataset (10..90 px, 10 px steps)
     heights_px: [10, 20, 30, 40, 50, 60, 70, 80, 90]
     widths_px: [10, 20, 30, 40, 50, 60, 70, 80, 90]
+  dataset_8cm:
+    description: the dataset search with openings bounded to the simulator's generic label gripper (8.5 cm), for
+      evaluation only (deviation; shows what a metric opening bound does to Table III)
+    heights_px: [10, 20, 30, 40, 50, 60, 70, 80, 90]
+    widths_px: [10, 20, 30, 40, 50, 60, 70, 80, 90]
+    opening_m: [0.0, 0.085]
   baxter_thin:
     description: Baxter thin gripper setting (open 4 cm, closed 0 cm); paper Fig. 9, 10..40 px in 10 px steps
     heights_px: [10, 20, 30, 40]

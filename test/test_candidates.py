@@ -61,6 +61,8 @@ def test_gripper_profiles_keep_their_size_in_metres_at_any_depth():
     assert thin.widths_px == (5, 10, 15, 20) and thin.scan_step_px == 5   # half the paper's sizes at twice 0.525 m
     dataset = load_profile('dataset')
     assert for_object_depth(dataset, np.full((8, 8), 1.3, np.float32), mask, fx) is dataset
+    bounded = for_object_depth(load_profile('dataset_8cm'), np.full((8, 8), 1.3, np.float32), mask, fx)
+    assert bounded.widths_px == (10, 20, 30) and bounded.heights_px == dataset.heights_px   # 8.5 cm = 34 px there
     unscaled = load_profile('baxter_wide', reference_depth_m=None)
     with pytest.raises(InputError, match='at the object.s depth of 1.30 m'):
         for_object_depth(unscaled, np.full((8, 8), 1.3, np.float32), mask, fx)
