@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -68,6 +69,38 @@ def test_gripper_profiles_keep_their_size_in_metres_at_any_depth():
         for_object_depth(unscaled, np.full((8, 8), 1.3, np.float32), mask, fx)
     with pytest.raises(InputError, match='opening_m must be'):
         load_profile('pr2', opening_m=[0.08, 0.02])
+
+
+def test_a_gripper_that_closes_to_w_searches_only_where_the_object_is_wider_than_w():
+    """Baxter wide closes to 4 cm: a box in which the object spans fewer columns (closing direction) than 4 cm at
+    its depth could not squeeze it; such boxes are not searched, the others are."""
+    color, depth, mask = bar_scene(angle_deg=0.0, length=90, thickness=16)
+    frame = prepare_frame(color, depth)
+    z = float(np.median(depth[mask]))
+    fx = 525.0   # as at 640 x 480: 4 cm at the bar's depth is wider than the bar is thick
+    base = load_profile('dataset', scan_step_px=5)
+    closing = replace(base, min_object_width_px=int(math.ceil(0.04 * fx / z)))   # 4 cm = 25 px here
+    assert closing.min_object_width_px > 16   # wider than the bar is thick, narrower than it is long
+    region = search_region(mask, base)
+    kept, all_boxes = 0, 0
+    for free, held in zip(iterate_candidates(frame, region, base), iterate_candidates(frame, region, closing)):
+        all_boxes += free.count
+        core = held.canvas.extra['object_core'] > 0.5
+        for boxes in held.boxes:
+            for r, c in zip(boxes.rows, boxes.cols):
+                span = int(np.count_nonzero(core[r:r + boxes.height, c:c + boxes.width].any(axis=0)))
+                assert span >= closing.min_object_width_px, (held.angle, r, c, span)
+                kept += 1
+        # across the 16 px bar (plates along it, closing across it) nothing is left; along it boxes remain
+        if abs(math.degrees(free.angle) - 90.0) < 1e-6:
+            assert held.count == 0 < free.count
+        if abs(math.degrees(free.angle)) < 1e-6:
+            assert held.count > 0
+    assert 0 < kept < all_boxes
+    # the profiles set the bound from their closed width at the object's depth; zero for grippers that close fully
+    assert for_object_depth(load_profile('baxter_wide'), depth, mask, fx).min_object_width_px == \
+        math.ceil(0.04 * fx / z)
+    assert for_object_depth(load_profile('pr2'), depth, mask, fx).min_object_width_px == 0
 
 
 def test_candidates_cover_the_object_by_half_and_stay_in_the_image():

@@ -41,6 +41,9 @@ class SearchProfile:
     # depth (m) at which heights_px / widths_px hold, or None: the sizes are scaled by reference / object depth
     # (`for_object_depth`), so that a profile keeps its size in metres wherever the camera is
     reference_depth_m: float | None = None
+    # boxes in which the object spans fewer columns (along the closing direction) than this are not searched: a
+    # gripper that closes to w_closed cannot squeeze anything narrower (set by `for_object_depth` from opening_m)
+    min_object_width_px: int = 0
 
     def __post_init__(self):
         if not self.angles_deg or not self.heights_px or not self.widths_px:
@@ -136,8 +139,9 @@ def for_object_depth(profile: SearchProfile, depth_m: np.ndarray, object_mask: n
                          f'can open to ({100 * closed:.0f}..{100 * opened:.0f} cm = {closed * fx / z:.0f}..'
                          f'{opened * fx / z:.0f} px; searched widths {list(widths)} px, heights {list(heights)} px); '
                          f'move the camera or use another profile')
+    closed = profile.opening_m[0] if profile.opening_m is not None else 0.0
     return replace(profile, heights_px=heights, widths_px=widths, scan_step_px=step, opening_m=None,
-                   reference_depth_m=None)
+                   reference_depth_m=None, min_object_width_px=int(math.ceil(closed * fx / z)) if closed > 0 else 0)
 
 
 @dataclass
@@ -215,6 +219,24 @@ def _box_sums(integral: np.ndarray, rows: np.ndarray, cols: np.ndarray, h: int, 
             + integral[rows, cols])
 
 
+def _object_span(core: np.ndarray, hs: np.ndarray, ws: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    """(S, n_r, n_c): canvas columns of each box (size s at grid row, column) that hold an object pixel, i.e. how
+    far the object reaches along the closing direction between the plates."""
+    hc, wc = core.shape
+    along_rows = np.zeros((hc + 1, wc), np.int32)
+    along_rows[1:] = np.cumsum(core, axis=0)
+    out = np.zeros((len(hs), len(rows), len(cols)), np.int32)
+    for h in np.unique(hs):
+        r_end = np.minimum(rows + h, hc)
+        occupied = (along_rows[r_end] - along_rows[rows]) > 0            # (n_r, Wc): column j has object
+        prefix = np.zeros((len(rows), wc + 1), np.int32)
+        prefix[:, 1:] = np.cumsum(occupied, axis=1)
+        for s_index in np.flatnonzero(hs == h):
+            c_end = np.minimum(cols + ws[s_index], wc)
+            out[s_index] = prefix[:, c_end] - prefix[:, cols]
+    return out
+
+
 CORNER_TOLERANCE_PX = 1e-6  # corners exactly on the crop or image border count as inside despite rounding
 
 
@@ -248,6 +270,8 @@ def enumerate_boxes(canvas, profile: SearchProfile, image_shape: tuple[int, int]
     c_end = np.minimum(c + ww, canvas.width)
     covered = integral[r_end, c_end] - integral[r, c_end] - integral[r_end, c] + integral[r, c]
     keep = fits & (covered >= profile.object_fraction * hh * ww - 1e-9)
+    if profile.min_object_width_px > 0 and 'object_core' in canvas.extra:
+        keep &= _object_span(canvas.extra['object_core'] > 0.5, hs, ws, rows, cols) >= profile.min_object_width_px
     # corner bounds: p1 of every grid box, and per size the extreme offsets of the four corners from p1
     p1x = canvas.origin[0] + (cols[None, :] - 0.5) * canvas.u[0] + (rows[:, None] - 0.5) * canvas.v[0]
     p1y = canvas.origin[1] + (cols[None, :] - 0.5) * canvas.u[1] + (rows[:, None] - 0.5) * canvas.v[1]
@@ -310,7 +334,10 @@ def iterate_candidates(frame, region: SearchRegion, profile: SearchProfile) -> I
     x0, y0, x1, y1 = region.crop
     dilated = region.dilated_mask.astype(np.float32)
     for index, angle in enumerate(profile.angles_rad):
-        canvas = RotatedCanvas(frame, float(angle), (x0, y0, x1, y1), extra_planes={'object': dilated})
+        extra = {'object': dilated}
+        if profile.min_object_width_px > 0:
+            extra['object_core'] = region.object_mask.astype(np.float32)
+        canvas = RotatedCanvas(frame, float(angle), (x0, y0, x1, y1), extra_planes=extra)
         yield AngleCandidates(index, float(angle), canvas,
                               enumerate_boxes(canvas, profile, region.image_shape, region.crop))
 

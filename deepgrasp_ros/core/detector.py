@@ -484,8 +484,10 @@ class GraspDetector:
                     heat['right'].append(0.5 * (corners[:, 1] + corners[:, 2]))
                     heat['score'].append(first)
         if total == 0:
+            narrow = (f', or is nowhere wider than the {profile.min_object_width_px} px the gripper closes to'
+                      if profile.min_object_width_px > 0 else '')
             raise InputError(f'no candidate rectangle of profile {self.profile.name!r} fits on the object (it is '
-                             f'smaller than half the smallest rectangle or lies at the image border)')
+                             f'smaller than half the smallest rectangle or lies at the image border{narrow})')
         heat_out = None
         if heat is not None:
             heat_out = {key: np.concatenate(value) for key, value in heat.items()}
