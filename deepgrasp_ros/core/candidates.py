@@ -123,23 +123,20 @@ def for_object_depth(profile: SearchProfile, depth_m: np.ndarray, object_mask: n
     if values.size == 0:
         return profile
     z = float(np.median(values))
+    closed, opened = profile.opening_m if profile.opening_m is not None else (0.0, math.inf)
     heights, widths, step = profile.heights_px, profile.widths_px, profile.scan_step_px
     if profile.reference_depth_m is not None:   # the scan step too: the same search, seen from farther away
         scale = profile.reference_depth_m / z
         heights = tuple(sorted({max(1, int(round(h * scale))) for h in heights}))
         widths = tuple(sorted({max(1, int(round(w * scale))) for w in widths}))
         step = max(MIN_SCALED_STEP_PX, int(round(step * scale)))
-    if profile.opening_m is not None:
-        closed, opened = profile.opening_m
-        widths = tuple(w for w in widths if closed * fx / z <= w <= opened * fx / z)
+    widths = tuple(w for w in widths if closed * fx / z <= w <= opened * fx / z)
     sizes = [(h, w) for h in heights for w in widths if w > h or (w == h and profile.width_at_least_height)]
     if not sizes:
-        closed, opened = profile.opening_m or (0.0, float('inf'))
         raise InputError(f'at the object\'s depth of {z:.2f} m profile {profile.name!r} has no rectangle the gripper '
                          f'can open to ({100 * closed:.0f}..{100 * opened:.0f} cm = {closed * fx / z:.0f}..'
                          f'{opened * fx / z:.0f} px; searched widths {list(widths)} px, heights {list(heights)} px); '
                          f'move the camera or use another profile')
-    closed = profile.opening_m[0] if profile.opening_m is not None else 0.0
     return replace(profile, heights_px=heights, widths_px=widths, scan_step_px=step, opening_m=None,
                    reference_depth_m=None, min_object_width_px=int(math.ceil(closed * fx / z)) if closed > 0 else 0)
 
@@ -212,11 +209,6 @@ class CandidateBoxes:
     def features(self, canvas):
         """The boxes' FeatureBatch from their canvas (the fast path)."""
         return canvas.box_features(self.rows, self.cols, self.height, self.width, column_grid=self.column_grid)
-
-
-def _box_sums(integral: np.ndarray, rows: np.ndarray, cols: np.ndarray, h: int, w: int) -> np.ndarray:
-    return (integral[rows + h, cols + w] - integral[rows, cols + w] - integral[rows + h, cols]
-            + integral[rows, cols])
 
 
 def _object_span(core: np.ndarray, hs: np.ndarray, ws: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:

@@ -365,10 +365,8 @@ class GraspDetector:
         return result.labels == 1, result.method
 
     def _profile_for(self, depth, object_mask, intrinsics):
-        """The search profile for this frame: a profile with a metric gripper opening searches only the widths the
-        gripper can open to at the object's depth (candidates.for_object_depth)."""
-        if self.profile.opening_m is None:
-            return self.profile
+        """The search profile for this frame: a gripper profile sized at the object's depth
+        (candidates.for_object_depth; other profiles come back unchanged)."""
         from deepgrasp_ros.core.candidates import for_object_depth
         from deepgrasp_ros.core.rgbd import CameraIntrinsics
 

@@ -108,6 +108,16 @@ def rotation_angle_between(rotation_a, rotation_b) -> float:
     return float(math.acos(max(-1.0, min(1.0, cos))))
 
 
+def _frame_with_approach(rotation: np.ndarray, approach: np.ndarray) -> np.ndarray:
+    """A grasp frame with the unit `approach` and the closing direction of `rotation` kept as far as possible
+    (made orthogonal to the new approach; the plate direction stands in when the closing direction is parallel)."""
+    closing = rotation[:, 1] - rotation[:, 1].dot(approach) * approach
+    if np.linalg.norm(closing) < 1e-6:
+        closing = rotation[:, 2] - rotation[:, 2].dot(approach) * approach
+    closing /= np.linalg.norm(closing)
+    return np.column_stack([approach, closing, np.cross(approach, closing)])
+
+
 def turned_towards_vertical(grasp_rotation, fraction: float) -> np.ndarray:
     """The grasp frame with its approach turned `fraction` of the way to straight down (closing re-orthogonalised)."""
     rotation = np.asarray(grasp_rotation, dtype=float)
@@ -115,12 +125,7 @@ def turned_towards_vertical(grasp_rotation, fraction: float) -> np.ndarray:
         return rotation.copy()
     down = np.array([0.0, 0.0, -1.0])
     approach = (1.0 - fraction) * rotation[:, 0] + fraction * down
-    approach /= np.linalg.norm(approach)
-    closing = rotation[:, 1] - rotation[:, 1].dot(approach) * approach
-    if np.linalg.norm(closing) < 1e-6:
-        closing = rotation[:, 2] - rotation[:, 2].dot(approach) * approach
-    closing /= np.linalg.norm(closing)
-    return np.column_stack([approach, closing, np.cross(approach, closing)])
+    return _frame_with_approach(rotation, approach / np.linalg.norm(approach))
 
 
 def limit_tilt(grasp_rotation, max_tilt_rad: float) -> np.ndarray:
@@ -138,11 +143,7 @@ def limit_tilt(grasp_rotation, max_tilt_rad: float) -> np.ndarray:
     angle = tilt - max_tilt_rad
     new = (approach * math.cos(angle) + np.cross(axis, approach) * math.sin(angle)
            + axis * axis.dot(approach) * (1 - math.cos(angle)))
-    closing = rotation[:, 1] - rotation[:, 1].dot(new) * new
-    if np.linalg.norm(closing) < 1e-6:
-        closing = rotation[:, 2] - rotation[:, 2].dot(new) * new
-    closing /= np.linalg.norm(closing)
-    return np.column_stack([new, closing, np.cross(new, closing)])
+    return _frame_with_approach(rotation, new)
 
 
 def extrude_to_table(points, table_height: float, levels: int = 6) -> np.ndarray:

@@ -38,7 +38,7 @@ import numpy as np
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
-from deepgrasp_ros.core.rgbd import CameraIntrinsics, range_to_optical_depth
+from deepgrasp_ros.core.rgbd import CameraIntrinsics, backproject, range_to_optical_depth
 from deepgrasp_ros.errors import InputError
 
 DEFAULTS = {
@@ -335,8 +335,7 @@ def merge_same_color_pieces(labels: np.ndarray, color: np.ndarray, depth: np.nda
         ys, xs = ys + window[0].start, xs + window[1].start
         z = depth[ys, xs].astype(np.float64) if depth is not None else np.empty(0)
         good = np.isfinite(z)
-        points = np.column_stack([(xs[good] - camera.cx) * z[good] / camera.fx,
-                                  (ys[good] - camera.cy) * z[good] / camera.fy, z[good]])
+        points = backproject(xs[good], ys[good], z[good], camera).reshape(-1, 3)
         nearest_z = float(np.percentile(z[good], 5)) if good.any() else None
         # how far (px) a piece of this object can be at most: merge_distance_m at its nearest depth
         reach = gap_px if nearest_z is None else max(gap_px, int(math.ceil(distance_m * focal / nearest_z)))

@@ -11,10 +11,10 @@ centre the object. Here:
   Kinect's object points (completed down to the table, see grasp_sequence.extrude_to_table) projected into the hand
   camera at that pose as a silhouette; the error is the shift that best aligns the observed mask with it.
   Deliberate difference from the paper's "centre the object": the grasp point need not be the object's centre (a
-  handle, a rim), and centring the object would move the gripper off the detected grasp. Without a prediction the image centre is used (the paper's rule);
-  The points are every pixel of the Kinect's object mask, depth holes filled from the nearest object pixel
-  (object_points_for_servo): the Kinect loses depth along one side of the outline, and a reference missing that
-  band pulls the alignment towards it;
+  handle, a rim), and centring the object would move the gripper off the detected grasp. Without a prediction the
+  image centre is used (the paper's rule). The points are every pixel of the Kinect's object mask, depth holes
+  filled from the nearest object pixel (object_points_for_servo): the Kinect loses depth along one side of the
+  outline, and a reference missing that band pulls the alignment towards it;
 * the aperture problem: an object that runs through the whole view (a long bottle across the image) shows no
   shift along its axis, and fitting the silhouette along it only fits noise (the loop used to run off by 4 cm on
   such a scene); that direction is found from the mask's edges (unobservable_direction) and not corrected, the

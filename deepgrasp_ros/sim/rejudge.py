@@ -33,7 +33,7 @@ class OracleJudge:
         self.mask_agreement: dict[int, float] = {}
 
     def _scene(self, sample):
-        key = (getattr(sample, 'number', None), id(sample.meta))
+        key = (str(getattr(sample, 'folder', None)), getattr(sample, 'number', None))   # one image of one dataset
         if key != self._key:
             if not is_sim_record(sample.meta):
                 raise InputError(f'image {getattr(sample, "number", "?")} has no simulator scene record '
