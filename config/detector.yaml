@@ -10,6 +10,9 @@
 # Deliberate addition: the paper's pixel sizes assume one camera distance; with it, only the widths whose opening
 # (width x object depth / fx) the gripper can make are searched. The dataset profile has none: it is the original
 # search that Table III is measured with.
+# grasp_check: after the networks' ranking, check the top T against the depth image (core/grasp_check.py: opening,
+# insertion above the support plane, finger footprints free, something to squeeze) and return the first executable
+# one. Deliberate addition for the robot profiles; off for the dataset search (the paper's Table III).
 
 defaults:
   angles_deg: [0, 15, 30, 45, 60, 75, 90, 105, 120, 135, 150, 165]
@@ -37,12 +40,14 @@ profiles:
     widths_px: [10, 20, 30, 40]
     opening_m: [0.0, 0.04]
     reference_depth_m: 0.525
+    grasp_check: true
   baxter_wide:
     description: Baxter wide gripper setting (open 8 cm, closed 4 cm); paper Fig. 9, 40..100 px in 20 px steps
     heights_px: [40, 60, 80, 100]
     widths_px: [40, 60, 80, 100]
     opening_m: [0.04, 0.08]
     reference_depth_m: 0.525
+    grasp_check: true
   pr2:
     # The paper gives no separate PR2 search space; its gripper opens to 8 cm and closes fully, so it spans both
     # Baxter settings: the dataset search extended to 100 px openings.
@@ -50,3 +55,4 @@ profiles:
     heights_px: [10, 20, 30, 40, 50, 60, 70, 80, 90]
     widths_px: [10, 20, 30, 40, 50, 60, 70, 80, 90, 100]
     opening_m: [0.0, 0.08]
+    grasp_check: true

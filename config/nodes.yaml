@@ -37,6 +37,7 @@
     robot: baxter_wide           # robot profile (config/robots.yaml) whose detection search profile is used
     profile: ''                  # detection search profile (config/detector.yaml); '' = the robot profile's
     mode: cascade                # cascade (two-stage) | exhaustive | single_small | chance (baseline, no model)
+    grasp_check: auto            # depth-only grasp check of the top T (not the paper's): auto = the profile's | on | off
     top_k: 5                     # rectangles kept (best first): drawn in the debug image, tried for a grasp pose
     use_mask_topic: true         # use objects/mask from the segmentation node (false: segment inside the detector)
     slop: 0.02                   # seconds within which colour, depth, camera info and mask count as one frame

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -204,3 +205,36 @@ def test_bad_input_gives_clear_errors(scene, model):
         GraspDetector(model, 'dataset', mode='fastest')
     with pytest.raises(InputError, match='top_k'):
         detector.detect(color, depth, mask=mask, top_k=0)
+
+
+def test_grasp_check_returns_the_first_executable_rectangle_of_the_ranking(scene, model):
+    from deepgrasp_ros.core.grasp_check import check_rectangle, fit_support_plane
+
+    color, depth, mask = scene
+    profile = load_profile('dataset', angles_deg=(0, 30, 60, 90, 120, 150), heights_px=(10, 20),
+                           widths_px=(10, 20, 30, 40, 60))
+    from deepgrasp_ros.core.grasp_check import GripperGeometry
+
+    camera = CameraIntrinsics(525.0, 525.0, 99.5, 79.5, depth.shape[1], depth.shape[0])   # the bar: 3 cm wide
+    # the networks favour 40 px (6.6 cm) openings across the bar; this gripper opens to 5.5 cm only
+    gripper = GripperGeometry(open_width_m=0.055)
+    detector = GraspDetector(model, profile, top_t=60, gripper=gripper)
+    ranked = detector.detect(color, depth, mask=mask, top_k=60, intrinsics=camera)
+    checked = detector.detect(color, depth, mask=mask, mode='cascade_checked', intrinsics=camera)
+    support = fit_support_plane(depth, ranked.mask, camera, ranked.extra['crop'])
+    verdicts = [check_rectangle(r, depth, camera, detector.gripper, support) for r in ranked.rectangles]
+    first = next(i for i, verdict in enumerate(verdicts) if verdict.ok)
+    assert first > 0 and not verdicts[0].ok      # the network's favourite is not executable
+    np.testing.assert_allclose(checked.best, ranked.rectangles[first])
+    assert checked.scores[0] == pytest.approx(float(ranked.scores[first]))
+    report = checked.extra['check']
+    assert report['checked'] == first + 1 and report['passed'] and report['support_plane']
+    assert sum(report['rejected'].values()) == first
+    assert checked.mode == 'cascade_checked' and 'check' in checked.timing_ms
+    # a profile that asks for the check makes it the detector's default; the faithful cascade stays a mode away
+    by_profile = GraspDetector(model, replace(profile, grasp_check=True), top_t=60, gripper=gripper)
+    default = by_profile.detect(color, depth, mask=mask, intrinsics=camera)
+    np.testing.assert_allclose(default.best, checked.best)
+    assert default.mode == 'cascade_checked'
+    with pytest.raises(InputError, match='unknown detection mode'):
+        GraspDetector(model, profile, mode='cascade_chequed')

@@ -33,7 +33,7 @@ def test_detect_writes_the_json_contract_and_pictures(frame_files, capsys):
     f = frame_files
     code = main(['detect', '--color', str(f / 'c.png'), '--depth', str(f / 'd16.png'), '--mask', str(f / 'mask.png'),
                  '--model', str(f / 'model'), '--profile', 'baxter_thin', '--top-k', '3', '--json', str(f / 'o.json'),
-                 '--draw', str(f / 'draw.png'), '--heatmap', str(f / 'heat.png')])
+                 '--draw', str(f / 'draw.png'), '--heatmap', str(f / 'heat.png'), '--grasp-check', 'off'])
     assert code == 0
     out = json.loads((f / 'o.json').read_text())
     assert len(out['rectangles']) == 3
@@ -46,6 +46,13 @@ def test_detect_writes_the_json_contract_and_pictures(frame_files, capsys):
     assert draw.shape == (160, 200, 3)
     assert cv2.imread(str(f / 'heat.png')) is not None
     assert 'best grasp' in capsys.readouterr().out
+    assert 'grasp_check' not in out
+    # the robot profile's default: the depth-only check reorders the ranking and says what it did
+    assert main(['detect', '--color', str(f / 'c.png'), '--depth', str(f / 'd16.png'), '--mask', str(f / 'mask.png'),
+                 '--model', str(f / 'model'), '--profile', 'baxter_thin', '--json', str(f / 'checked.json')]) == 0
+    checked = json.loads((f / 'checked.json').read_text())
+    assert checked['mode'] == 'cascade_checked' and checked['grasp_check']['checked'] >= 1
+    assert 'grasp check:' in capsys.readouterr().out
 
 
 def test_detect_reports_bad_input_in_one_line(frame_files, capsys):

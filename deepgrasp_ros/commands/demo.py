@@ -51,6 +51,9 @@ def register(subparsers) -> None:
     parser.add_argument('--arm-error', type=float, default=None,
                         help='largest lateral arm position error in metres (default: Baxter 0.02, PR2 0.005)')
     parser.add_argument('--no-baseline', action='store_true', help='skip the control baseline')
+    parser.add_argument('--grasp-check', choices=['auto', 'on', 'off'], default='auto',
+                        help='depth-only grasp check of the ranked top T before the pick (core/grasp_check.py, not '
+                             'the paper\'s): auto = as the robot\'s search profile says (on for the robot profiles)')
     parser.add_argument('--max-scene-attempts', type=int, default=None,
                         help='give up after this many scenes (default 4 x trials)')
     parser.add_argument('--graph', action='store_true',
@@ -117,7 +120,7 @@ class DemoRunner:
     """Everything one demo run shares: the world, the robot, the detector, the sequence."""
 
     def __init__(self, robot_profile: str, objects: str, model: str, mode: str, seed: int,
-                 arm_error_m: float | None):
+                 arm_error_m: float | None, grasp_check: bool | None = None):
         from deepgrasp_ros.core.grasp_sequence import GraspSequence
         from deepgrasp_ros.core.kinematics import home_configuration, load_robot
         from deepgrasp_ros.core.robot_profiles import load_robot_profile
@@ -133,6 +136,7 @@ class DemoRunner:
         self.arm_error_m = ARM_ERROR_DEFAULT[self.profile.robot] if arm_error_m is None else float(arm_error_m)
         if not (0.0 <= self.arm_error_m <= 0.05):
             raise InputError(f'--arm-error must be between 0 and 0.05 m, got {self.arm_error_m}')
+        self.grasp_check = grasp_check
         self.detector = self._load_detector(model, mode)
         self.world = SimWorld(seed=seed, objects=objects, n_objects=1)
         self.rng = np.random.default_rng([seed, 8])
@@ -150,13 +154,15 @@ class DemoRunner:
         from deepgrasp_ros.core.detector import GraspDetector, load_detector
         from deepgrasp_ros.resources import resolve_model_dir
         if mode == 'chance':
-            return GraspDetector(None, profile=self.profile.detection_profile, mode='chance')
+            return GraspDetector(None, profile=self.profile.detection_profile, mode='chance',
+                                 grasp_check=self.grasp_check, gripper=self.profile.gripper_geometry())
         model_dir = resolve_model_dir(model)
         if not (Path(model_dir) / 'manifest.json').is_file():
             raise InputError(f'no trained model at {model_dir} (manifest.json missing): train one with '
                              f'`deepgrasp train --data DIR --out MODEL_DIR` and pass --model MODEL_DIR, or use '
                              f'--mode chance')
-        return load_detector(model_dir, profile=self.profile.detection_profile, mode=mode)
+        return load_detector(model_dir, profile=self.profile.detection_profile, mode=mode,
+                             grasp_check=self.grasp_check, gripper=self.profile.gripper_geometry())
 
     # ------------------------------------------------------------------ scenes
     def graspable(self, frame) -> bool:
@@ -322,7 +328,8 @@ class GraphDemo:
         robot = runner.profile.name
         overrides = {
             'fake_camera': {'start_empty': True},
-            'detection': {'model': str(model), 'mode': mode},
+            'detection': {'model': str(model), 'mode': mode, 'grasp_check': 'on' if runner.detector.grasp_check
+                          else 'off'},
             # a busy CPU can take seconds from frame to execution and slows the real-time physics: the sim scene
             # does not move meanwhile, so the demo waits longer than a live robot would
             'executor': {'base_T_camera': [float(v) for v in base_T_camera.reshape(-1)], 'max_pose_age': 120.0,
@@ -481,14 +488,15 @@ def run(args) -> int:
     if args.trials < 1:
         raise InputError(f'--trials must be at least 1, got {args.trials}')
     methods = ['learned'] + ([] if args.no_baseline else ['control'])
-    runner = DemoRunner(args.robot, args.objects, args.model, args.mode, args.seed, args.arm_error)
+    runner = DemoRunner(args.robot, args.objects, args.model, args.mode, args.seed, args.arm_error,
+                        grasp_check=None if args.grasp_check == 'auto' else args.grasp_check == 'on')
     graph = GraphDemo(runner, args.model, args.mode) if args.graph else None
     max_attempts = args.max_scene_attempts or 4 * args.trials
     records: list[TrialRecord] = []
     skipped = 0
     start = time.perf_counter()
     print(f'deepgrasp demo: {runner.profile.name} ({runner.profile.description}), objects {args.objects}, '
-          f'detector {args.mode}, arm error up to {100 * runner.arm_error_m:.1f} cm, '
+          f'detector {args.mode}{" + grasp check" if runner.detector.grasp_check else ""}, arm error up to {100 * runner.arm_error_m:.1f} cm, '
           f'servoing {"on" if runner.profile.visual_servoing else "off"}, '
           f'{"node graph over loopback DDS" if graph else "in-process pipeline"}')
     try:
@@ -524,6 +532,7 @@ def run(args) -> int:
         learned = totals['learned']
         payload = {
             'robot': runner.profile.name, 'objects': args.objects, 'model': str(args.model), 'mode': args.mode,
+            'grasp_check': runner.detector.grasp_check,
             'seed': args.seed, 'arm_error_max_m': runner.arm_error_m, 'pipeline': 'graph' if graph else 'in-process',
             'visual_servoing': runner.profile.visual_servoing,
             'trials': learned['trials'], 'successes': learned['successes'], 'success_rate': learned['success_rate'],

@@ -39,6 +39,10 @@ def register(subparsers) -> None:
                         choices=['cascade', 'exhaustive', 'single_small', 'single_large', 'chance'],
                         help='cascade (default, two-stage), exhaustive / single_large (large network on every '
                              'candidate), single_small (first pass only), chance (random scores)')
+    parser.add_argument('--grasp-check', choices=['auto', 'on', 'off'], default='auto',
+                        help='depth-only grasp check of the ranked top T (not the paper\'s): the first rectangle a '
+                             'gripper of the profile can execute comes first; auto = as the profile says (on for '
+                             'baxter_thin, baxter_wide, pr2; off for dataset). Assumes the nominal Kinect intrinsics')
     parser.add_argument('--top-k', type=int, default=5, metavar='K', help='rectangles to report (default 5)')
     parser.add_argument('--top-t', type=int, default=None, metavar='T',
                         help='candidates the small network passes to the large one (default: the profile, 100)')
@@ -185,7 +189,8 @@ def run(args) -> int:
     if args.mode != 'chance':
         from deepgrasp_ros.core.networks import load_model
         model = load_model(args.model)
-    detector = GraspDetector(model, profile=args.profile, mode=args.mode, top_t=args.top_t)
+    detector = GraspDetector(model, profile=args.profile, mode=args.mode, top_t=args.top_t,
+                             grasp_check=None if args.grasp_check == 'auto' else args.grasp_check == 'on')
     result = detector.detect(color, depth, mask=mask, top_k=args.top_k, background_color=background_color,
                              background_depth=background_depth, heatmap=bool(args.heatmap))
     payload = result.to_dict()
@@ -197,6 +202,11 @@ def run(args) -> int:
     best = payload['rectangles'][0]
     print(f'best grasp: centre ({best["center"][0]:.1f}, {best["center"][1]:.1f}) px, angle {best["angle_deg"]:.1f} '
           f'deg, opening {best["width_px"]:.0f} px, plates {best["height_px"]:.0f} px, score {best["score"]:.3f}')
+    check = payload.get('grasp_check')
+    if check is not None:
+        rejected = ', '.join(f'{n} {reason}' for reason, n in check['rejected'].items()) or 'none'
+        verdict = 'passed' if check['passed'] else "NO rectangle passed (the networks' best kept)"
+        print(f'grasp check: {verdict} after {check["checked"]} checked; rejected before it: {rejected}')
     print(f'{result.candidates} candidates ({result.mode}, profile {result.profile}, object '
           f'{payload["object_area_px"]} px, segmentation {result.segmentation_method or "given mask"})')
     print('timing ms: ' + ', '.join(f'{k} {v:.0f}' for k, v in payload['timing_ms'].items()))

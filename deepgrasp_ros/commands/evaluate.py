@@ -79,11 +79,20 @@ def _detection(model_dir, data, numbers, profile: str, progress: bool, oracle: b
                 'note': f'detection not evaluated: {error.name} is not available in this build'}
     from deepgrasp_ros.core.cornell import CornellDataset, iterate_dataset
     dataset = CornellDataset(data)
-    detector = detector_module.load_detector(model_dir, profile=profile, mode='cascade')
     judge = _oracle_judge(dataset, list(numbers), oracle)
+    # the depth-only grasp check judges the pose its consumer executes: here the simulator oracle's conversion
+    gripper = None
+    if judge is not None:
+        from deepgrasp_ros.core.grasp_check import GripperGeometry
+        from deepgrasp_ros.core.candidates import load_profile
+        from deepgrasp_ros.sim.grasp_frame import NORMAL_RADIUS_M
+        gripper = GripperGeometry.for_opening(load_profile(profile).opening_m, normal_radius_m=NORMAL_RADIUS_M)
+    detector = detector_module.load_detector(model_dir, profile=profile, mode='cascade', grasp_check=False,
+                                             gripper=gripper)
     try:
         modes = metrics.evaluate_detection_modes(detector, iterate_dataset(dataset, numbers),
-                                                 ('cascade', 'single_small', 'single_large', 'chance'),
+                                                 ('cascade', 'single_small', 'single_large', 'chance',
+                                                  'cascade_checked'),
                                                  progress=progress, judge=judge)
         modes['control'] = metrics.evaluate_detection(metrics.ControlDetector(), iterate_dataset(dataset, numbers),
                                                       method='control', progress=progress, judge=judge)

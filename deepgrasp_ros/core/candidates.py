@@ -44,6 +44,9 @@ class SearchProfile:
     # boxes in which the object spans fewer columns (along the closing direction) than this are not searched: a
     # gripper that closes to w_closed cannot squeeze anything narrower (set by `for_object_depth` from opening_m)
     min_object_width_px: int = 0
+    # run the depth-only grasp check (core/grasp_check.py) on the ranked top T and return the first rectangle the
+    # gripper can execute: a deliberate addition for the robot profiles (the dataset search stays the paper's)
+    grasp_check: bool = False
 
     def __post_init__(self):
         if not self.angles_deg or not self.heights_px or not self.widths_px:
@@ -51,6 +54,8 @@ class SearchProfile:
         if self.opening_m is not None and not (len(self.opening_m) == 2 and 0 <= self.opening_m[0] < self.opening_m[1]):
             raise InputError(f'search profile {self.name!r}: opening_m must be [closed, open] metres with '
                              f'0 <= closed < open, got {list(self.opening_m)}')
+        if not isinstance(self.grasp_check, bool):
+            raise InputError(f'search profile {self.name!r}: grasp_check must be true or false, got {self.grasp_check!r}')
         if self.reference_depth_m is not None and not self.reference_depth_m > 0:
             raise InputError(f'search profile {self.name!r}: reference_depth_m must be positive metres, got '
                              f'{self.reference_depth_m}')

@@ -41,9 +41,10 @@ TABLE_ROWS = (
     ('first_pass', 'SAE, struct. reg., 1st pass only'),
     ('second_pass', 'SAE, struct. reg., 2nd pass only'),
     ('two_stage', 'SAE, struct. reg. two-stage'),
+    ('two_stage_checked', 'SAE, struct. reg. two-stage + depth-only grasp check (ours, not the paper\'s)'),
 )
 MODE_ROW = {'chance': 'chance', 'single_small': 'first_pass', 'single_large': 'second_pass',
-            'exhaustive': 'second_pass', 'cascade': 'two_stage'}
+            'exhaustive': 'second_pass', 'cascade': 'two_stage', 'cascade_checked': 'two_stage_checked'}
 
 
 @dataclass

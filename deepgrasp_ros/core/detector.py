@@ -8,6 +8,11 @@ Modes (the paper's "Two-stage Detection System" and the rows of its Table III):
 * ``single_small`` ("1st pass only"): the small network alone,
 * ``chance``: random scores over the same candidates (the paper's chance baseline), no network needed.
 
+Any mode with the suffix ``_checked`` (``cascade_checked``, ...) is that mode's ranking followed by the depth-only
+grasp check of `core.grasp_check` (a deliberate addition, not the paper's): the ranked top T are checked best first
+and the first executable one is returned (the networks' best when none passes). Search profiles with
+``grasp_check: true`` (the robot profiles) make `detect` use the checked variant of the detector's mode.
+
 Scores are the networks' positive-class logits (the original ranked by the raw positive logit too). Candidate
 features come from the fast path (one rotated canvas per angle, `features.RotatedCanvas`), chunked per angle so that
 memory stays at one angle's candidates; only the top T rows of network inputs are kept for the second stage.
@@ -27,6 +32,7 @@ CHUNK = 1024  # rectangles per feature/network step (see _chunks)
 MODES = ('cascade', 'exhaustive', 'single_small', 'single_large', 'chance')
 MODE_ALIASES = {'two_stage': 'cascade', 'two-stage': 'cascade', 'first_pass': 'single_small',
                 'second_pass': 'single_large'}
+CHECKED = '_checked'
 
 
 @dataclass
@@ -57,7 +63,7 @@ class DetectionResult:
         """JSON-friendly summary: `rectangles` (best first; corners, center, angle_deg, width_px, height_px, score)."""
         from deepgrasp_ros.core.rectangles import describe_rectangles
 
-        return {
+        out = {
             'rectangles': describe_rectangles(self.rectangles, self.scores),
             'timing_ms': {k: round(float(v), 3) for k, v in self.timing_ms.items()},
             'candidates': int(self.candidates),
@@ -66,13 +72,24 @@ class DetectionResult:
             'segmentation_method': self.segmentation_method,
             'object_area_px': int(self.mask.sum()),
         }
+        if 'check' in self.extra:   # checked modes: best first = the first executable rectangle, then by score
+            out['grasp_check'] = self.extra['check']
+        return out
 
 
 def _canonical_mode(mode: str) -> str:
-    mode = MODE_ALIASES.get(mode, mode)
-    if mode not in MODES:
-        raise InputError(f'unknown detection mode {mode!r}; choose one of {", ".join(MODES)}')
-    return mode
+    checked = mode.endswith(CHECKED)
+    base = mode[:-len(CHECKED)] if checked else mode
+    base = MODE_ALIASES.get(base, base)
+    if base not in MODES:
+        raise InputError(f'unknown detection mode {mode!r}; choose one of {", ".join(MODES)}, or one of them with '
+                         f'the suffix {CHECKED} (followed by the depth-only grasp check)')
+    return base + CHECKED if checked else base
+
+
+def base_mode(mode: str) -> str:
+    """The network ranking a (canonical) mode uses: 'cascade_checked' -> 'cascade'."""
+    return mode[:-len(CHECKED)] if mode.endswith(CHECKED) else mode
 
 
 def network_inputs(model, batch) -> np.ndarray:
@@ -328,20 +345,27 @@ class GraspDetector:
 
     model: a `core.networks.TwoStageModel` (None only for mode 'chance'); profile: a search profile name of
     config/detector.yaml or a `SearchProfile`; mode: see the module docstring; top_t: the cascade's T (default the
-    profile's, 100); seed: for the 'chance' mode.
+    profile's, 100); seed: for the 'chance' mode; grasp_check: run the depth-only grasp check after the ranking
+    (None: the profile's `grasp_check`); gripper: its `grasp_check.GripperGeometry` (None: from the profile's
+    opening_m, or the generic label gripper).
     """
 
     def __init__(self, model, profile: str | SearchProfile = 'dataset', mode: str = 'cascade',
-                 top_t: int | None = None, seed: int = 0, segmentation_params: dict | None = None):
+                 top_t: int | None = None, seed: int = 0, segmentation_params: dict | None = None,
+                 grasp_check: bool | None = None, gripper=None):
+        from deepgrasp_ros.core.grasp_check import GripperGeometry
+
         self.model = model
         self.profile = load_profile(profile) if isinstance(profile, str) else profile
         self.mode = _canonical_mode(mode)
+        self.grasp_check = bool(self.profile.grasp_check if grasp_check is None else grasp_check)
+        self.gripper = gripper if gripper is not None else GripperGeometry.for_opening(self.profile.opening_m)
         self.top_t = int(top_t if top_t is not None else self.profile.top_t)
         if self.top_t < 1:
             raise InputError(f'top_t must be at least 1, got {self.top_t}')
         self.seed = int(seed)
         self.segmentation_params = dict(segmentation_params or {})
-        if model is None and self.mode != 'chance':
+        if model is None and base_mode(self.mode) != 'chance':
             raise InputError(f'detection mode {self.mode!r} needs a model; only mode "chance" runs without one')
 
     # ------------------------------------------------------------------------------------------------------------
@@ -378,6 +402,8 @@ class GraspDetector:
                background_depth=None, mode: str | None = None, heatmap: bool = False) -> DetectionResult:
         """Best-first grasp rectangles of the (largest) object. See the class and module docstrings."""
         mode = _canonical_mode(mode) if mode is not None else self.mode
+        if self.grasp_check and not mode.endswith(CHECKED):
+            mode += CHECKED
         return self.detect_modes(color, depth, (mode,), mask=mask, intrinsics=intrinsics, top_k=top_k,
                                  background_color=background_color, background_depth=background_depth,
                                  heatmap=heatmap)[mode]
@@ -388,21 +414,27 @@ class GraspDetector:
         scores are computed once and shared (what an evaluation of the paper's Table III rows needs).
 
         Timings per result are those of the shared search (the cascade's own cost is its 'features', 'whitening',
-        'small' and 'large' entries when run alone with `detect`).
+        'small' and 'large' entries when run alone with `detect`; 'check' is the depth-only grasp check of the
+        checked modes). A checked mode's `extra['check']` says how many ranked rectangles were checked, why the
+        ones before the returned rectangle failed, and whether any passed.
         """
         from deepgrasp_ros.core.features import (FeatureBatch, PreparedFrame, ResizedBoxes, extract_features,
                                                  prepare_frame)
 
         start = time.perf_counter()
-        modes = tuple(dict.fromkeys(_canonical_mode(m) for m in modes))
+        requested = tuple(dict.fromkeys(_canonical_mode(m) for m in modes))
+        modes = tuple(dict.fromkeys(base_mode(m) for m in requested))
+        checked = {base_mode(m) for m in requested if m.endswith(CHECKED)}
         if self.model is None and any(m != 'chance' for m in modes):
-            raise InputError(f'detection modes {[m for m in modes if m != "chance"]} need a model')
+            raise InputError(f'detection modes {[m for m in requested if base_mode(m) != "chance"]} need a model')
         if top_k < 1:
             raise InputError(f'top_k must be at least 1, got {top_k}')
         color, depth = validate_frame(color, depth)
         check_image_fits(depth.shape, self.profile)
         timing = {'segmentation': 0.0, 'prepare': 0.0, 'features': 0.0, 'whitening': 0.0, 'small': 0.0,
                   'large': 0.0}
+        if checked:
+            timing['check'] = 0.0
         t0 = time.perf_counter()
         object_mask, method = self.object_mask(color, depth, mask, intrinsics, background_color, background_depth)
         region = search_region(object_mask, self.profile)
@@ -418,7 +450,8 @@ class GraspDetector:
         else:  # chance only: the search needs the geometry, not the image content
             frame = PreparedFrame(planes=np.zeros((5,) + depth.shape, np.float32),
                                   valid_depth=np.zeros(depth.shape, bool))
-        pools = {m: _TopPool(self.top_t if m == 'cascade' else top_k) for m in modes}
+        # a checked mode needs the ranked top T, not only the top k
+        pools = {m: _TopPool(max(top_k, self.top_t) if m == 'cascade' or m in checked else top_k) for m in modes}
         rng = np.random.default_rng(self.seed)
         total = 0
         heat = {'angle_index': [], 'left': [], 'right': [], 'score': []} if heatmap else None
@@ -490,6 +523,14 @@ class GraspDetector:
         if heat is not None:
             heat_out = {key: np.concatenate(value) for key, value in heat.items()}
             heat_out['angles_deg'] = np.asarray(self.profile.angles_deg, dtype=np.float64)
+        from deepgrasp_ros.core.grasp_check import fit_support_plane, rank_checked
+        from deepgrasp_ros.core.rgbd import CameraIntrinsics
+
+        camera = intrinsics if intrinsics is not None else \
+            CameraIntrinsics.kinect_default().scaled(depth.shape[1], depth.shape[0])
+        if (camera.width, camera.height) != (depth.shape[1], depth.shape[0]):
+            camera = camera.scaled(depth.shape[1], depth.shape[0])
+        support = None
         results = {}
         for m, pool in pools.items():
             order = pool.ranked()
@@ -511,13 +552,28 @@ class GraspDetector:
                 rerank = np.argsort(-second, kind='stable')
                 final_scores, final_corners = second[rerank], final_corners[rerank]
             k = min(top_k, len(final_scores))
-            results[m] = DetectionResult(
-                rectangles=[final_corners[i] for i in range(k)], scores=final_scores[:k], timing_ms=timing,
-                mask=region.object_mask, candidates=total, mode=m, profile=self.profile.name,
-                segmentation_method=method, heatmap=heat_out,
-                extra={'crop': region.crop, 'pool': len(pool.scores)})
+            common = dict(timing_ms=timing, mask=region.object_mask, candidates=total, profile=self.profile.name,
+                          segmentation_method=method, heatmap=heat_out)
+            if m in requested:
+                results[m] = DetectionResult(rectangles=[final_corners[i] for i in range(k)], scores=final_scores[:k],
+                                             mode=m, extra={'crop': region.crop, 'pool': len(pool.scores)}, **common)
+            if m in checked:
+                t0 = time.perf_counter()
+                if support is None:
+                    support = [fit_support_plane(depth, region.object_mask, camera, region.crop)]
+                corners, scores, verdicts = rank_checked(list(final_corners[:self.top_t]), final_scores[:self.top_t],
+                                                         depth, camera, self.gripper, support[0], keep=k)
+                timing['check'] += (time.perf_counter() - t0) * 1e3
+                passed = bool(verdicts) and verdicts[-1].ok
+                failed = [v.reason for v in (verdicts[:-1] if passed else verdicts)]
+                reasons = {reason: failed.count(reason) for reason in sorted(set(failed))}
+                results[m + CHECKED] = DetectionResult(
+                    rectangles=corners[:k], scores=scores[:k], mode=m + CHECKED,
+                    extra={'crop': region.crop, 'pool': len(pool.scores),
+                           'check': {'checked': len(verdicts), 'passed': passed, 'rejected': reasons,
+                                     'support_plane': support[0] is not None}}, **common)
         timing['total'] = (time.perf_counter() - start) * 1e3
-        return results
+        return {m: results[m] for m in requested}
 
 
 def load_detector(model_dir='default', profile: str = 'dataset', mode: str = 'cascade', **kwargs) -> GraspDetector:

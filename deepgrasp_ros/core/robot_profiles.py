@@ -74,6 +74,18 @@ class RobotProfile:
     topics: dict = field(default_factory=dict)
     real_robot_topics: dict = field(default_factory=dict)
 
+    def gripper_geometry(self):
+        """What the depth-only grasp check (core.grasp_check) must know of this robot: its gripper setting, finger
+        pads, how far the sequence can push the tips past the grasp point, its table clearance and approach."""
+        from deepgrasp_ros.core.grasp_check import GripperGeometry
+
+        s = self.sequence
+        return GripperGeometry(open_width_m=self.open_width_m, closed_width_m=self.closed_width_m,
+                               plate_length_m=self.finger_width_m,
+                               max_insertion_m=max(s.advance_m - s.pre_grasp_distance_m, 0.003),
+                               tip_clearance_m=s.table_clearance_m,
+                               vertical_approach=s.max_approach_tilt_deg <= 0.0)
+
 
 def _matrix(name: str, value) -> np.ndarray:
     matrix = np.asarray(value, dtype=float)

@@ -31,6 +31,8 @@ PARAMETERS = {
     'robot': 'robot profile (config/robots.yaml) whose detection search profile and extrinsics are used',
     'profile': 'detection search profile of config/detector.yaml; empty = the robot profile\'s',
     'mode': 'cascade (the paper\'s two-stage search) | exhaustive | single_small | chance (the baseline, no model)',
+    'grasp_check': 'depth-only grasp check of the ranked top T (core/grasp_check.py, not the paper\'s): auto (as the '
+                   'search profile says: on for the robot profiles) | on | off',
     'top_k': 'rectangles kept, best first: drawn in the debug image and tried in turn for a grasp pose',
     'use_mask_topic': 'use objects/mask from the segmentation node (false: the detector segments the frame)',
     'slop': 'seconds within which colour, depth, camera info and mask stamps count as one frame',
@@ -60,12 +62,18 @@ class DetectionNode(Node):
         if detector is None:
             from deepgrasp_ros.core.detector import load_detector
             from deepgrasp_ros.core.robot_profiles import load_robot_profile
-            profile = s['profile'] or load_robot_profile(s['robot']).detection_profile
+            robot = load_robot_profile(s['robot'])
+            profile = s['profile'] or robot.detection_profile
+            if s['grasp_check'] not in ('auto', 'on', 'off'):
+                raise InputError(f"parameter grasp_check must be auto, on or off, got {s['grasp_check']!r}")
+            # the check judges the grasp this robot will execute: its gripper, insertion and approach
+            check = dict(grasp_check=None if s['grasp_check'] == 'auto' else s['grasp_check'] == 'on',
+                         gripper=robot.gripper_geometry())
             if s['mode'] == 'chance':  # the chance baseline scores candidates at random and needs no model
                 from deepgrasp_ros.core.detector import GraspDetector
-                detector = GraspDetector(None, profile=profile, mode='chance')
+                detector = GraspDetector(None, profile=profile, mode='chance', **check)
             else:
-                detector = load_detector(s['model'], profile=profile, mode=s['mode'])
+                detector = load_detector(s['model'], profile=profile, mode=s['mode'], **check)
         self.detector = detector
         streams = ('color', 'depth', 'info', 'mask') if s['use_mask_topic'] else ('color', 'depth', 'info')
         self.inputs = common.CameraInputs(self, streams, slop_s=s['slop'], queue_size=s['queue_size'],
