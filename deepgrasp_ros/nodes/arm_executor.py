@@ -35,6 +35,7 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from deepgrasp_ros.errors import InputError
 from deepgrasp_ros.nodes import common
 
+GRIPPER_SETTLE_S = 0.1   # the width must stay put over joint states this far apart (robot time)
 COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
 
 PARAMETERS = {
@@ -151,17 +152,24 @@ class RosArm:
         point = JointTrajectoryPoint(positions=[float(width_m)], velocities=[0.0])
         point.time_from_start = Duration(sec=0, nanosec=500_000_000)
         msg.points = [point]
+        sent_s = node.now_s()
         node.gripper_publisher.publish(msg)
-        # the fingers have arrived (or stopped on the object) when the width stops changing
+        # The fingers have arrived (or stopped on the object) when the width stops changing between two joint
+        # states stamped at least GRIPPER_SETTLE_S apart, both taken after the command: polling the latest value
+        # would read one stale message twice when the robot is slow to publish (a busy machine) and lift early.
         deadline = time.monotonic() + node.settings['gripper_timeout']
         previous = None
-        time.sleep(0.1)
         while time.monotonic() < deadline:
-            width = node.gripper_state()
-            if width is not None and previous is not None and abs(width - previous) < 2e-4:
-                return True
-            previous = width
-            time.sleep(0.1)
+            time.sleep(0.02)
+            sample = node.gripper_sample()
+            if sample is None or sample[0] < sent_s + GRIPPER_SETTLE_S:
+                continue
+            if previous is None:
+                previous = sample
+            elif sample[0] - previous[0] >= GRIPPER_SETTLE_S:
+                if abs(sample[1] - previous[1]) < 2e-4:
+                    return True
+                previous = sample
         return node.gripper_state() is not None
 
     def hand_image(self):
@@ -176,7 +184,16 @@ class RosArm:
             time.sleep(0.01)
 
     def wait(self, seconds: float) -> None:
+        """`seconds` of the robot's time: also until a joint state stamped that much later has arrived (a slow
+        robot's state would otherwise be read before it has lived through the wait)."""
+        until = self.node.now_s() + seconds
         time.sleep(seconds)
+        deadline = time.monotonic() + self.node.settings['gripper_timeout']
+        while time.monotonic() < deadline:
+            sample = self.node.gripper_sample()
+            if sample is not None and sample[0] >= until:
+                return
+            time.sleep(0.02)
 
     def holding_object(self):
         """Something is between the fingers when they stopped clearly short of the closed width."""
@@ -228,6 +245,7 @@ class ArmExecutorNode(Node):
 
         self._lock = threading.Lock()
         self._joint_positions: dict[str, float] = {}
+        self._gripper_stamp_s = float('-inf')
         self._poses: dict[str, PoseStamped] = {}
         self._hand: Image | None = None
         self._hand_received = 0.0
@@ -255,9 +273,13 @@ class ArmExecutorNode(Node):
 
     # ---------------------------------------------------------------- inputs (callbacks only store)
     def _on_joint_state(self, msg: JointState) -> None:
+        stamp = common.stamp_to_seconds(msg.header.stamp)
         with self._lock:
             for name, position in zip(msg.name, msg.position):
                 self._joint_positions[name] = float(position)
+            if self.profile.gripper_joint in msg.name:
+                # unstamped states count as taken on arrival
+                self._gripper_stamp_s = stamp if stamp > 0.0 else self.now_s()
 
     def _on_hand_image(self, msg: Image) -> None:
         with self._lock:
@@ -279,6 +301,12 @@ class ArmExecutorNode(Node):
     def gripper_state(self) -> float | None:
         with self._lock:
             return self._joint_positions.get(self.profile.gripper_joint)
+
+    def gripper_sample(self) -> tuple[float, float] | None:
+        """(stamp in seconds, width) of the newest joint state that carried the gripper, or None."""
+        with self._lock:
+            width = self._joint_positions.get(self.profile.gripper_joint)
+            return None if width is None else (self._gripper_stamp_s, width)
 
     def now_s(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9

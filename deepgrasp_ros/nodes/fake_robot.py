@@ -43,6 +43,7 @@ DEFAULTS = {
     'sim.n_objects': 1,
 }
 
+MAX_CATCH_UP_S = 1.0
 _LOCKS_GUARD = threading.Lock()
 
 
@@ -153,8 +154,10 @@ class FakeRobotNode(Node):
     # ---------------------------------------------------------------- outputs
     def _tick(self) -> None:
         now = time.monotonic()
-        # real time (whole physics steps, the remainder carried over), but never a big jump after a stall
-        self._owed_s = min(self._owed_s + now - self._last_tick, 0.05)
+        # real time (whole physics steps, the remainder carried over): after a stall of the machine the physics
+        # catches up (in its own small steps) so that a joint state stamped now shows the arm as it is now, which
+        # is what the executor's waits rely on; only a stall of over MAX_CATCH_UP_S loses time
+        self._owed_s = min(self._owed_s + now - self._last_tick, MAX_CATCH_UP_S)
         self._last_tick = now
         steps = int(self._owed_s * PHYSICS_HZ)
         self._owed_s -= steps / PHYSICS_HZ
