@@ -124,6 +124,19 @@ def test_robot_profiles_describe_the_grasp_they_execute():
     assert (wide.open_width_m, wide.closed_width_m, wide.plate_length_m) == (0.08, 0.04, 0.02)
     assert wide.max_insertion_m == pytest.approx(0.04)      # 14 cm advance from 10 cm before the grasp point
     assert wide.vertical_approach                           # robots.yaml turns the approach straight down
+    assert wide.opens_fully                                 # the sequence opens the gripper before the approach
+
+
+def test_a_gripper_that_opens_fully_is_judged_at_its_full_opening(scene):
+    depth, _, support = scene
+    opens_6cm = GripperGeometry(open_width_m=0.06, opens_fully=True)
+    # the rectangle's own width does not matter: the plates stand 6 cm apart, outside the 4 cm box
+    for width in (0.03, 0.10):
+        verdict = check_rectangle(across(width), depth, CAMERA, opens_6cm, support)
+        assert verdict.ok and verdict.opening_m == pytest.approx(0.06), (width, verdict.reason)
+    # a gripper that opens to 3.5 cm only puts its fingers on the 4 cm box
+    assert check_rectangle(across(0.06), depth, CAMERA, GripperGeometry(open_width_m=0.035, opens_fully=True),
+                           support).reason == 'plate_collision'
 
 
 def test_a_vertical_executor_is_judged_with_a_vertical_approach():

@@ -564,8 +564,8 @@ class GraspDetector:
                 corners, scores, verdicts = rank_checked(list(final_corners[:self.top_t]), final_scores[:self.top_t],
                                                          depth, camera, self.gripper, support[0], keep=k)
                 timing['check'] += (time.perf_counter() - t0) * 1e3
-                passed = bool(verdicts) and verdicts[-1].ok
-                failed = [v.reason for v in (verdicts[:-1] if passed else verdicts)]
+                passed = any(v.ok for v in verdicts)
+                failed = [v.reason for v in verdicts if not v.ok]
                 reasons = {reason: failed.count(reason) for reason in sorted(set(failed))}
                 results[m + CHECKED] = DetectionResult(
                     rectangles=corners[:k], scores=scores[:k], mode=m + CHECKED,

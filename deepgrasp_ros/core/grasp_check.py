@@ -6,7 +6,8 @@ patch: they cannot see the size of the opening in metres nor the space just outs
 simulated images the oracle (sim/oracle.py) says most wrong top choices of the cascade fail for geometric reasons
 that the depth image shows directly. This module mirrors the oracle's geometry on the sensor's 2.5-D view:
 
-1. ``too_wide``: the opening in the grasp plane is wider than the gripper opens;
+1. ``too_wide``: the opening in the grasp plane is wider than the gripper opens (for a gripper that opens only as
+   far as the rectangle asks; an executor that opens fully is judged at its full opening instead);
 2. ``approach_not_down`` / ``no_insertion``: the finger tips cannot get below the seen surface at the grasp point
    before they would touch the support plane (fitted to the depth around the object);
 3. ``plate_collision``: the finger footprints just outside the opening (finger thickness wide, plate long) hold
@@ -58,6 +59,9 @@ class GripperGeometry:
     # check judges the pose that will be executed
     normal_radius_m: float | None = None
     vertical_approach: bool = False         # the executor approaches along the support normal, not the surface's
+    # the executor opens the gripper fully before the approach (core.grasp_sequence does): the plates stand at the
+    # full opening, so a rectangle's own width does not matter, only whether the object fits between them
+    opens_fully: bool = False
 
     def __post_init__(self):
         if not (0.0 <= self.closed_width_m < self.open_width_m):
@@ -150,9 +154,12 @@ def check_rectangle(corners, depth: np.ndarray, intrinsics: CameraIntrinsics, gr
             pose = grasp_pose_from_rectangle(corners, depth, intrinsics, **kwargs)
         except GraspPoseError as error:
             return CheckVerdict(False, f'pose:{error.reason}')
-    if pose.width_m > gripper.open_width_m + 1e-3:
+    if gripper.opens_fully:   # the fingers stand at the full opening whatever the rectangle asked for
+        opening = gripper.open_width_m
+    elif pose.width_m > gripper.open_width_m + 1e-3:
         return CheckVerdict(False, 'too_wide')
-    opening = float(np.clip(pose.width_m, gripper.closed_width_m + 0.006, gripper.open_width_m))
+    else:
+        opening = float(np.clip(pose.width_m, gripper.closed_width_m + 0.006, gripper.open_width_m))
     rotation = pose.rotation
     if gripper.vertical_approach and support is not None:
         rotation = _turned_to(rotation, -support.normal)

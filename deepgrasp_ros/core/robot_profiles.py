@@ -84,7 +84,7 @@ class RobotProfile:
                                plate_length_m=self.finger_width_m,
                                max_insertion_m=max(s.advance_m - s.pre_grasp_distance_m, 0.003),
                                tip_clearance_m=s.table_clearance_m,
-                               vertical_approach=s.max_approach_tilt_deg <= 0.0)
+                               vertical_approach=s.max_approach_tilt_deg <= 0.0, opens_fully=True)
 
 
 def _matrix(name: str, value) -> np.ndarray:
