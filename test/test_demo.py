@@ -29,6 +29,10 @@ def test_demo_runs_trials_and_writes_the_contract_json(tmp_path, capsys):
         assert isinstance(attempt['lifted'], bool)
         assert attempt['lifted'] or attempt['reason']   # a failure always says why
     assert set(result['per_family']) == {trial['family']}
+    # the robot profile runs the depth-only grasp check by default, and each learned attempt says what it did
+    assert result['grasp_check'] is True
+    check = trial['learned']['grasp_check']
+    assert check is None or (check['checked'] >= 1 and isinstance(check['rejected'], dict))
 
 
 @pytest.mark.parametrize('argv, message', [

@@ -91,9 +91,13 @@ class Attempt:
     stage: str = ''
     reason: str = ''
     detect_ms: float | None = None
+    grasp_check: dict | None = None     # the depth-only check's report (checked, passed, rejected), if it ran
 
     def line(self) -> str:
         parts = [f'score {self.score:+.2f}' if self.score is not None else 'score   -  ']
+        if self.grasp_check is not None:
+            check = self.grasp_check
+            parts.append(f'check {"ok" if check["passed"] else "none ok"} after {check["checked"]}')
         parts.append('IK ok' if self.ik_ok else ('IK FAIL' if self.ik_ok is False else 'IK -'))
         parts.append(f'servo {self.servo_error_mm:4.1f} mm' if self.servo_error_mm is not None else 'servo   -   ')
         parts.append('LIFTED' if self.lifted else f'failed ({self.stage}: {self.reason})')
@@ -205,6 +209,7 @@ class DemoRunner:
                 detection = self.detector.detect(frame.color, frame.depth, mask=mask, intrinsics=frame.intrinsics,
                                                  top_k=5)
                 result.detect_ms = round((time.perf_counter() - start) * 1e3, 1)
+                result.grasp_check = detection.extra.get('check')
                 candidates = list(zip(detection.rectangles, [float(s) for s in detection.scores]))
             else:
                 from deepgrasp_ros.core.detection_metrics import control_rectangle
