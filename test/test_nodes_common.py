@@ -135,3 +135,16 @@ def test_declared_parameters_have_descriptions_and_accept_overrides():
 def test_nodes_yaml_blocks_exist_for_every_node():
     for name in ('fake_camera', 'segmentation', 'detection', 'grasp_pose'):
         assert common.node_config_defaults(name), name
+
+
+def test_auto_on_off_parameters_accept_what_yaml_makes_of_them():
+    from deepgrasp_ros.nodes.common import auto_on_off
+
+    assert auto_on_off('grasp_check', 'auto') is None
+    # an unquoted `on` / `off` in a YAML parameter file arrives as a bool, i.e. 'True' / 'False' as a string
+    for value in ('on', 'ON', True, 'True', 'yes'):
+        assert auto_on_off('grasp_check', value) is True
+    for value in ('off', False, 'False', 'no'):
+        assert auto_on_off('grasp_check', value) is False
+    with pytest.raises(InputError, match='grasp_check must be auto, on or off'):
+        auto_on_off('grasp_check', 'sometimes')

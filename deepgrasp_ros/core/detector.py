@@ -10,7 +10,8 @@ Modes (the paper's "Two-stage Detection System" and the rows of its Table III):
 
 Any mode with the suffix ``_checked`` (``cascade_checked``, ...) is that mode's ranking followed by the depth-only
 grasp check of `core.grasp_check` (a deliberate addition, not the paper's): the ranked top T are checked best first
-and the first executable one is returned (the networks' best when none passes). Search profiles with
+and the first executable one is returned first (the networks' best when none passes), the others after it in the
+networks' order, unchecked (each check costs a grasp pose, ~5 ms). Search profiles with
 ``grasp_check: true`` (the robot profiles) make `detect` use the checked variant of the detector's mode.
 
 Scores are the networks' positive-class logits (the original ranked by the raw positive logit too). Candidate
@@ -562,7 +563,7 @@ class GraspDetector:
                 if support is None:
                     support = [fit_support_plane(depth, region.object_mask, camera, region.crop)]
                 corners, scores, verdicts = rank_checked(list(final_corners[:self.top_t]), final_scores[:self.top_t],
-                                                         depth, camera, self.gripper, support[0], keep=k)
+                                                         depth, camera, self.gripper, support[0], keep=1)
                 timing['check'] += (time.perf_counter() - t0) * 1e3
                 passed = any(v.ok for v in verdicts)
                 failed = [v.reason for v in verdicts if not v.ok]

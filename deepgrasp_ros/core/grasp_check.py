@@ -148,9 +148,12 @@ def check_rectangle(corners, depth: np.ndarray, intrinsics: CameraIntrinsics, gr
     """The verdict on one rectangle (see the module docstring). `pose`: its GraspPose if already computed."""
     from deepgrasp_ros.core.grasp_pose import GraspPoseError, grasp_pose_from_rectangle
 
+    vertical = gripper.vertical_approach and support is not None
     if pose is None:
+        kwargs = {} if gripper.normal_radius_m is None else {'normal_radius_m': gripper.normal_radius_m}
+        if vertical:   # the executor turns the approach straight down: no surface-normal fit needed
+            kwargs = {'approach': -support.normal}
         try:
-            kwargs = {} if gripper.normal_radius_m is None else {'normal_radius_m': gripper.normal_radius_m}
             pose = grasp_pose_from_rectangle(corners, depth, intrinsics, **kwargs)
         except GraspPoseError as error:
             return CheckVerdict(False, f'pose:{error.reason}')
@@ -161,8 +164,8 @@ def check_rectangle(corners, depth: np.ndarray, intrinsics: CameraIntrinsics, gr
     else:
         opening = float(np.clip(pose.width_m, gripper.closed_width_m + 0.006, gripper.open_width_m))
     rotation = pose.rotation
-    if gripper.vertical_approach and support is not None:
-        rotation = _turned_to(rotation, -support.normal)
+    if vertical:
+        rotation = _turned_to(rotation, -support.normal)   # a given pose keeps its closing direction
         if rotation is None:
             return CheckVerdict(False, 'approach_not_down', opening_m=opening)
     p, a, y, zdir = pose.position, rotation[:, 0], rotation[:, 1], rotation[:, 2]

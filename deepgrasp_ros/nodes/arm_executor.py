@@ -225,12 +225,11 @@ class ArmExecutorNode(Node):
         else:
             raise InputError(f'parameter base_T_camera needs 16 numbers (row-major 4x4), got {len(extrinsic)}')
         table = self.robot.definition.table_height if s['table_height'] in ('', None) else float(s['table_height'])
-        if s['visual_servoing'] not in ('auto', 'on', 'off'):
-            raise InputError(f"parameter visual_servoing must be auto, on or off, got {s['visual_servoing']!r}")
+        servoing = common.auto_on_off('visual_servoing', s['visual_servoing'])
         profile = self.profile
-        if s['visual_servoing'] != 'auto':
+        if servoing is not None:
             import dataclasses
-            profile = dataclasses.replace(profile, visual_servoing=s['visual_servoing'] == 'on')
+            profile = dataclasses.replace(profile, visual_servoing=servoing)
         if s['max_pose_age'] != profile.sequence.max_pose_age_s:
             import dataclasses
             profile = dataclasses.replace(profile, sequence=dataclasses.replace(

@@ -355,6 +355,19 @@ def coerce_parameter(name: str, value: Any, default: Any) -> Any:
     return value
 
 
+def auto_on_off(name: str, value: Any) -> bool | None:
+    """An 'auto' | 'on' | 'off' parameter: None for auto, else the bool. YAML reads an unquoted on / off as a bool
+    (which reaches a string parameter as 'True' / 'False'), so those spellings count too."""
+    text = str(value).strip().lower()
+    if text == 'auto':
+        return None
+    if text in ('on', 'true', 'yes', '1'):
+        return True
+    if text in ('off', 'false', 'no', '0'):
+        return False
+    raise InputError(f'parameter {name} must be auto, on or off, got {value!r}')
+
+
 def parameter_overrides(values: Mapping[str, Any]) -> list[Parameter]:
     """A dict -> rclpy Parameter list, for building nodes in-process with non-default parameters."""
     return [Parameter(name, value=value) for name, value in values.items()]

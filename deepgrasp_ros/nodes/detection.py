@@ -64,10 +64,8 @@ class DetectionNode(Node):
             from deepgrasp_ros.core.robot_profiles import load_robot_profile
             robot = load_robot_profile(s['robot'])
             profile = s['profile'] or robot.detection_profile
-            if s['grasp_check'] not in ('auto', 'on', 'off'):
-                raise InputError(f"parameter grasp_check must be auto, on or off, got {s['grasp_check']!r}")
             # the check judges the grasp this robot will execute: its gripper, insertion and approach
-            check = dict(grasp_check=None if s['grasp_check'] == 'auto' else s['grasp_check'] == 'on',
+            check = dict(grasp_check=common.auto_on_off('grasp_check', s['grasp_check']),
                          gripper=robot.gripper_geometry())
             if s['mode'] == 'chance':  # the chance baseline scores candidates at random and needs no model
                 from deepgrasp_ros.core.detector import GraspDetector
