@@ -140,10 +140,6 @@ def test_tilted_planes_at_known_normals(tilt_deg, azimuth_deg, closing_turn_deg)
     pose = grasp_pose_from_rectangle(corners, depth, CAMERA)
     check_pose(pose, point, approach, closing, 0.05)
     assert pose.incidence_deg == pytest.approx(math.degrees(math.acos(float(normal @ unit(-point)))), abs=0.5)
-    # a given approach (no normal fit) that is the true one gives the same grasp
-    given = grasp_pose_from_rectangle(corners, depth, CAMERA, approach=approach)
-    check_pose(given, point, approach, closing, 0.05)
-    np.testing.assert_allclose(given.position, pose.position, atol=2e-3)
 
 
 @pytest.mark.parametrize('axis_deg, view', [(0.0, 'overhead'), (40.0, 'overhead'), (110.0, 'tilted')])

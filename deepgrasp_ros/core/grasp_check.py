@@ -150,9 +150,10 @@ def check_rectangle(corners, depth: np.ndarray, intrinsics: CameraIntrinsics, gr
 
     vertical = gripper.vertical_approach and support is not None
     if pose is None:
+        # the executor's own conversion (its grasp point comes from the surface-normal pose even when it then turns
+        # the approach straight down: a pose built around the vertical instead picks other rectangles, and on the
+        # thin Baxter demo fewer of them lifted, 93 against 96 of 100)
         kwargs = {} if gripper.normal_radius_m is None else {'normal_radius_m': gripper.normal_radius_m}
-        if vertical:   # the executor turns the approach straight down: no surface-normal fit needed
-            kwargs = {'approach': -support.normal}
         try:
             pose = grasp_pose_from_rectangle(corners, depth, intrinsics, **kwargs)
         except GraspPoseError as error:
@@ -165,7 +166,7 @@ def check_rectangle(corners, depth: np.ndarray, intrinsics: CameraIntrinsics, gr
         opening = float(np.clip(pose.width_m, gripper.closed_width_m + 0.006, gripper.open_width_m))
     rotation = pose.rotation
     if vertical:
-        rotation = _turned_to(rotation, -support.normal)   # a given pose keeps its closing direction
+        rotation = _turned_to(rotation, -support.normal)   # about the grasp point, the closing direction kept
         if rotation is None:
             return CheckVerdict(False, 'approach_not_down', opening_m=opening)
     p, a, y, zdir = pose.position, rotation[:, 0], rotation[:, 1], rotation[:, 2]

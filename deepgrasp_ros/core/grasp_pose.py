@@ -131,16 +131,13 @@ class GraspPose(GraspAxes):
 def grasp_pose_from_rectangle(corners, depth, intrinsics=None, pre_grasp_distance: float = DEFAULT_PRE_GRASP_DISTANCE,
                               *, normal_radius_m: float = DEFAULT_NORMAL_RADIUS_M,
                               max_incidence_deg: float = DEFAULT_MAX_INCIDENCE_DEG,
-                              frame_id: str = 'camera', approach=None) -> GraspPose:
+                              frame_id: str = 'camera') -> GraspPose:
     """Turn a grasp rectangle (4, 2) on an (H, W) optical-depth image (metres, NaN invalid) into a GraspPose.
 
     intrinsics: CameraIntrinsics (or any object with fx, fy, cx, cy; a dict of them), rescaled when its width/height
     differ from the depth image's; None means the nominal Kinect at the depth's size. Raises GraspPoseError (an
     InputError) with a reason when the rectangle is partly outside the image, has no valid depth in its central
-    third, or the surface there faces away from the camera; the result never contains NaN. approach: a fixed
-    approach direction (camera frame, into the surface) instead of the surface-normal fit of step 2, e.g. the
-    table's normal for an executor that turns the approach straight down (core.grasp_check uses it: no fit, 2x
-    faster); the grasp point, closing direction and widths follow from it as from a fitted one.
+    third, or the surface there faces away from the camera; the result never contains NaN.
     """
     depth = _as_depth(depth)
     rows, cols = depth.shape
@@ -171,12 +168,8 @@ def grasp_pose_from_rectangle(corners, depth, intrinsics=None, pre_grasp_distanc
                              f'({cx:.1f}, {cy:.1f}); the depth there is missing (NaN or 0)')
     central_points = _backproject(pu, pv, z, camera)
 
-    # 2. approach from the robust plane fit around the centre (or as given)
-    if approach is not None:
-        normal = -np.asarray(approach, dtype=np.float64) / np.linalg.norm(approach)
-        used, centroid = 0, central_points.mean(axis=0)
-    else:
-        normal, used, centroid = _fit_normal(depth, camera, centre, float(np.median(z)), normal_radius_m)
+    # 2. approach from the robust plane fit around the centre
+    normal, used, centroid = _fit_normal(depth, camera, centre, float(np.median(z)), normal_radius_m)
     if normal is None:
         raise GraspPoseError('no_normal', f'too few valid depth points (found {used}) around the rectangle centre '
                              f'({cx:.1f}, {cy:.1f}) to estimate the surface normal')
