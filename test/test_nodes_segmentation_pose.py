@@ -177,9 +177,22 @@ def test_detection_uses_the_segmentation_mask_and_says_why_there_is_none(graph):
         probe.publish_frame(color, depth, info)
         probe.spin(1 / 15)
     assert says_yuv(), segmentation.log()
+    # the detection node must have a fresh frame of its own too (best-effort topics: on a busy machine frames can
+    # be lost or the service come up late); until then it refuses for that reason, so keep streaming the same
+    # unusable frames
     response = probe.call(detect, timeout=60.0, wait_for_service=60.0)
+    end = probe.now() + 60.0
+    while probe.now() < end and 'no object mask' not in response.message:
+        assert not response.success
+        for _ in range(5):
+            color, depth, info = frame_messages(probe.now())
+            color.encoding = 'yuv422'
+            probe.publish_frame(color, depth, info)
+            probe.spin(1 / 15)
+        response = probe.call(detect, timeout=60.0)
     assert not response.success
-    assert 'no object mask' in response.message and 'the segmentation node says' in response.message
+    assert 'no object mask' in response.message and 'the segmentation node says' in response.message, \
+        response.message
     assert "'yuv422' is not supported" in response.message
 
     # good frames: the mask of the segmentation node is used, and the grasp lies on the box
