@@ -1,4 +1,5 @@
-"""Options shared by the commands that read a whole dataset (`deepgrasp train`, `deepgrasp evaluate`).
+"""Options shared by several commands: those that read a whole dataset (`deepgrasp train`, `deepgrasp evaluate`),
+and the grasp-check switch of the commands that detect (`deepgrasp detect`, `deepgrasp demo`).
 
 One definition, so that the same flag means the same thing, with the same help text, in both commands. This module
 is not a subcommand itself (cli.SUBCOMMAND_MODULES does not list it).
@@ -28,3 +29,18 @@ def apply_threads(threads: int | None) -> None:
         raise InputError(f'--threads must be at least 1, got {threads}')
     import torch
     torch.set_num_threads(threads)
+
+
+GRASP_CHECK_CHOICES = {'auto': None, 'on': True, 'off': False}
+
+
+def add_grasp_check_option(parser: argparse.ArgumentParser, auto_means: str) -> None:
+    """--grasp-check auto | on | off (read it with `grasp_check_choice`); `auto_means` ends the help text."""
+    parser.add_argument('--grasp-check', choices=list(GRASP_CHECK_CHOICES), default='auto',
+                        help='depth-only grasp check of the ranked top T (core/grasp_check.py, not the paper\'s): the '
+                             f'first rectangle the gripper can execute comes first; auto = {auto_means}')
+
+
+def grasp_check_choice(value: str) -> bool | None:
+    """The detector's grasp_check argument for a --grasp-check value: None (the profile decides), True, False."""
+    return GRASP_CHECK_CHOICES[value]

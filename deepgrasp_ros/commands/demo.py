@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from deepgrasp_ros.commands.common_options import add_grasp_check_option, grasp_check_choice
 from deepgrasp_ros.errors import InputError
 
 # The paper's numbers (Tables V and VI, and the control experiment in "Robotic Experiments").
@@ -51,9 +52,7 @@ def register(subparsers) -> None:
     parser.add_argument('--arm-error', type=float, default=None,
                         help='largest lateral arm position error in metres (default: Baxter 0.02, PR2 0.005)')
     parser.add_argument('--no-baseline', action='store_true', help='skip the control baseline')
-    parser.add_argument('--grasp-check', choices=['auto', 'on', 'off'], default='auto',
-                        help='depth-only grasp check of the ranked top T before the pick (core/grasp_check.py, not '
-                             'the paper\'s): auto = as the robot\'s search profile says (on for the robot profiles)')
+    add_grasp_check_option(parser, 'as the robot\'s search profile says (on for the robot profiles)')
     parser.add_argument('--max-scene-attempts', type=int, default=None,
                         help='give up after this many scenes (default 4 x trials)')
     parser.add_argument('--graph', action='store_true',
@@ -494,14 +493,15 @@ def run(args) -> int:
         raise InputError(f'--trials must be at least 1, got {args.trials}')
     methods = ['learned'] + ([] if args.no_baseline else ['control'])
     runner = DemoRunner(args.robot, args.objects, args.model, args.mode, args.seed, args.arm_error,
-                        grasp_check=None if args.grasp_check == 'auto' else args.grasp_check == 'on')
+                        grasp_check=grasp_check_choice(args.grasp_check))
     graph = GraphDemo(runner, args.model, args.mode) if args.graph else None
     max_attempts = args.max_scene_attempts or 4 * args.trials
     records: list[TrialRecord] = []
     skipped = 0
     start = time.perf_counter()
     print(f'deepgrasp demo: {runner.profile.name} ({runner.profile.description}), objects {args.objects}, '
-          f'detector {args.mode}{" + grasp check" if runner.detector.grasp_check else ""}, arm error up to {100 * runner.arm_error_m:.1f} cm, '
+          f'detector {args.mode}{" + grasp check" if runner.detector.grasp_check else ""}, '
+          f'arm error up to {100 * runner.arm_error_m:.1f} cm, '
           f'servoing {"on" if runner.profile.visual_servoing else "off"}, '
           f'{"node graph over loopback DDS" if graph else "in-process pipeline"}')
     try:

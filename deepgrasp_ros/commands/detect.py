@@ -7,6 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
+from deepgrasp_ros.commands.common_options import add_grasp_check_option, grasp_check_choice
+
 DESCRIPTION = """\
 Detect grasps in one RGB-D frame with the two-stage cascade (paper: a small network scores every candidate
 rectangle, the top T = 100 are re-ranked by the large network). The object is segmented first: by background
@@ -39,10 +41,8 @@ def register(subparsers) -> None:
                         choices=['cascade', 'exhaustive', 'single_small', 'single_large', 'chance'],
                         help='cascade (default, two-stage), exhaustive / single_large (large network on every '
                              'candidate), single_small (first pass only), chance (random scores)')
-    parser.add_argument('--grasp-check', choices=['auto', 'on', 'off'], default='auto',
-                        help='depth-only grasp check of the ranked top T (not the paper\'s): the first rectangle a '
-                             'gripper of the profile can execute comes first; auto = as the profile says (on for '
-                             'baxter_thin, baxter_wide, pr2; off for dataset). Assumes the nominal Kinect intrinsics')
+    add_grasp_check_option(parser, 'as the profile says (on for baxter_thin, baxter_wide, pr2; off for dataset); '
+                                   'assumes the nominal Kinect intrinsics')
     parser.add_argument('--top-k', type=int, default=5, metavar='K', help='rectangles to report (default 5)')
     parser.add_argument('--top-t', type=int, default=None, metavar='T',
                         help='candidates the small network passes to the large one (default: the profile, 100)')
@@ -190,7 +190,7 @@ def run(args) -> int:
         from deepgrasp_ros.core.networks import load_model
         model = load_model(args.model)
     detector = GraspDetector(model, profile=args.profile, mode=args.mode, top_t=args.top_t,
-                             grasp_check=None if args.grasp_check == 'auto' else args.grasp_check == 'on')
+                             grasp_check=grasp_check_choice(args.grasp_check))
     result = detector.detect(color, depth, mask=mask, top_k=args.top_k, background_color=background_color,
                              background_depth=background_depth, heatmap=bool(args.heatmap))
     payload = result.to_dict()

@@ -27,6 +27,8 @@ import numpy as np
 
 from deepgrasp_ros.core.candidates import (SearchProfile, check_image_fits, iterate_candidates, load_profile,
                                            search_region)
+from deepgrasp_ros.core.grasp_check import GripperGeometry, check_summary, fit_support_plane, rank_checked
+from deepgrasp_ros.core.rgbd import intrinsics_for_image
 from deepgrasp_ros.errors import InputError
 
 CHUNK = 1024  # rectangles per feature/network step (see _chunks)
@@ -354,8 +356,6 @@ class GraspDetector:
     def __init__(self, model, profile: str | SearchProfile = 'dataset', mode: str = 'cascade',
                  top_t: int | None = None, seed: int = 0, segmentation_params: dict | None = None,
                  grasp_check: bool | None = None, gripper=None):
-        from deepgrasp_ros.core.grasp_check import GripperGeometry
-
         self.model = model
         self.profile = load_profile(profile) if isinstance(profile, str) else profile
         self.mode = _canonical_mode(mode)
@@ -389,15 +389,12 @@ class GraspDetector:
             raise InputError(f'no object found {hint}: put an object in view or check the background capture')
         return result.labels == 1, result.method
 
-    def _profile_for(self, depth, object_mask, intrinsics):
+    def _profile_for(self, depth, object_mask, camera):
         """The search profile for this frame: a gripper profile sized at the object's depth
         (candidates.for_object_depth; other profiles come back unchanged)."""
         from deepgrasp_ros.core.candidates import for_object_depth
-        from deepgrasp_ros.core.rgbd import CameraIntrinsics
 
-        if intrinsics is None:
-            intrinsics = CameraIntrinsics.kinect_default().scaled(depth.shape[1], depth.shape[0])
-        return for_object_depth(self.profile, depth, object_mask, float(intrinsics.fx))
+        return for_object_depth(self.profile, depth, object_mask, float(camera.fx))
 
     def detect(self, color, depth, mask=None, intrinsics=None, top_k: int = 1, background_color=None,
                background_depth=None, mode: str | None = None, heatmap: bool = False) -> DetectionResult:
@@ -439,7 +436,8 @@ class GraspDetector:
         t0 = time.perf_counter()
         object_mask, method = self.object_mask(color, depth, mask, intrinsics, background_color, background_depth)
         region = search_region(object_mask, self.profile)
-        profile = self._profile_for(depth, region.object_mask, intrinsics)
+        camera = intrinsics_for_image(intrinsics, depth.shape)   # the search's sizes and the check's poses
+        profile = self._profile_for(depth, region.object_mask, camera)
         timing['segmentation'] = (time.perf_counter() - t0) * 1e3
         need_small = any(m in ('cascade', 'single_small') for m in modes)
         need_large_all = any(m in ('exhaustive', 'single_large') for m in modes)
@@ -524,13 +522,6 @@ class GraspDetector:
         if heat is not None:
             heat_out = {key: np.concatenate(value) for key, value in heat.items()}
             heat_out['angles_deg'] = np.asarray(self.profile.angles_deg, dtype=np.float64)
-        from deepgrasp_ros.core.grasp_check import fit_support_plane, rank_checked
-        from deepgrasp_ros.core.rgbd import CameraIntrinsics
-
-        camera = intrinsics if intrinsics is not None else \
-            CameraIntrinsics.kinect_default().scaled(depth.shape[1], depth.shape[0])
-        if (camera.width, camera.height) != (depth.shape[1], depth.shape[0]):
-            camera = camera.scaled(depth.shape[1], depth.shape[0])
         support = None
         results = {}
         for m, pool in pools.items():
@@ -565,14 +556,10 @@ class GraspDetector:
                 corners, scores, verdicts = rank_checked(list(final_corners[:self.top_t]), final_scores[:self.top_t],
                                                          depth, camera, self.gripper, support[0], keep=1)
                 timing['check'] += (time.perf_counter() - t0) * 1e3
-                passed = any(v.ok for v in verdicts)
-                failed = [v.reason for v in verdicts if not v.ok]
-                reasons = {reason: failed.count(reason) for reason in sorted(set(failed))}
                 results[m + CHECKED] = DetectionResult(
                     rectangles=corners[:k], scores=scores[:k], mode=m + CHECKED,
                     extra={'crop': region.crop, 'pool': len(pool.scores),
-                           'check': {'checked': len(verdicts), 'passed': passed, 'rejected': reasons,
-                                     'support_plane': support[0] is not None}}, **common)
+                           'check': check_summary(verdicts, support[0])}, **common)
         timing['total'] = (time.perf_counter() - start) * 1e3
         return {m: results[m] for m in requested}
 

@@ -36,7 +36,7 @@ from deepgrasp_ros.errors import InputError
 
 MIN_BLOCKING_POINTS = 2           # a single surface point in a footprint is noise or a mixed edge pixel
 BLOCKING_MARGIN_M = 0.001         # surface less than this below the tip level still blocks (the oracle: 2 mm)
-FRICTION_CONE_DEG = 40.0          # as sim/oracle.py: atan(0.84)
+FRICTION_CONE_DEG = 40.0          # atan(0.84): sim/oracle.py judges contacts with the same cone
 MIN_INSERTION_M = 0.003           # as the oracle: tips that cannot go 3 mm below the surface grasp nothing
 RISE_M = 0.003                    # a point counts as "between the plates" this far above the tip level
 SUPPORT_RING_PX = 40              # the support plane is fitted this far around the object's crop
@@ -259,14 +259,13 @@ def _local_points(position, rotation, depth, intrinsics, radius_m: float):
 
 
 def rank_checked(rectangles, scores, depth, intrinsics, gripper: GripperGeometry, support: SupportPlane | None,
-                 keep: int = 1, limit: int | None = None):
+                 keep: int = 1):
     """(rectangles, scores, verdicts) re-ordered: the first `keep` passing rectangles (in their ranked order), then
-    every other one in ranked order. Rectangles are checked lazily, best first, at most `limit` of them; verdicts
-    holds one entry per checked rectangle, in the ranked order (the caller can report why the top ones failed)."""
+    every other one in ranked order. Rectangles are checked lazily, best first; verdicts holds one entry per checked
+    rectangle, in the ranked order (the caller can report why the top ones failed)."""
     order = list(range(len(rectangles)))
-    limit = len(order) if limit is None else min(limit, len(order))
     passed, verdicts = [], []
-    for i in order[:limit]:
+    for i in order:
         verdict = check_rectangle(rectangles[i], depth, intrinsics, gripper, support)
         verdicts.append(verdict)
         if verdict.ok:
@@ -276,3 +275,12 @@ def rank_checked(rectangles, scores, depth, intrinsics, gripper: GripperGeometry
     chosen = set(passed)
     new_order = passed + [i for i in order if i not in chosen]
     return [rectangles[i] for i in new_order], np.asarray(scores)[new_order], verdicts
+
+
+def check_summary(verdicts, support: SupportPlane | None) -> dict:
+    """What a detection reports of its check: how many rectangles were checked, whether one passed, the reasons of
+    the rejected (counts) and whether a support plane was found."""
+    failed = [v.reason for v in verdicts if not v.ok]
+    return {'checked': len(verdicts), 'passed': any(v.ok for v in verdicts),
+            'rejected': {reason: failed.count(reason) for reason in sorted(set(failed))},
+            'support_plane': support is not None}

@@ -319,6 +319,13 @@ def rgb_to_yuv(rgb) -> np.ndarray:
 # geometry
 
 
+def intrinsics_for_image(intrinsics: CameraIntrinsics | None, shape: tuple[int, int]) -> CameraIntrinsics:
+    """The given intrinsics scaled to an (H, W) image, or the nominal Kinect's at that size when none are known."""
+    rows, cols = shape
+    camera = intrinsics if intrinsics is not None else CameraIntrinsics.kinect_default().scaled(cols, rows)
+    return camera if (camera.width, camera.height) == (cols, rows) else camera.scaled(cols, rows)
+
+
 def _default_intrinsics_for(shape: tuple[int, int]) -> CameraIntrinsics:
     """Kinect focal length with the principal point at the array centre (for crops and patches)."""
     height, width = shape

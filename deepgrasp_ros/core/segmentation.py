@@ -38,7 +38,7 @@ import numpy as np
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
-from deepgrasp_ros.core.rgbd import CameraIntrinsics, backproject, range_to_optical_depth
+from deepgrasp_ros.core.rgbd import CameraIntrinsics, backproject, intrinsics_for_image, range_to_optical_depth
 from deepgrasp_ros.errors import InputError
 
 DEFAULTS = {
@@ -223,7 +223,7 @@ def segment_objects(color, depth, intrinsics: CameraIntrinsics | None = None, ba
         labels = _drop_smooth_rises(labels, info.pop('rise'), p, color, info.pop('table_color'))
         labels = _drop_oversized(labels, optical_depth, camera, float(p['max_size_m']))
     else:
-        camera = _camera_for(intrinsics, shape)
+        camera = intrinsics_for_image(intrinsics, shape)
         # 'auto' takes the depth as optical z here: range exceeds z by a factor (1 at the image centre, about 1.17 in
         # a Kinect's corners) that is nearly the same for two nearby pieces, so only their 3-D gap scales with it
         optical_depth = (range_to_optical_depth(depth, camera) if depth is not None and p['depth_kind'] == 'range'
@@ -545,7 +545,7 @@ def _plane_foreground(depth, intrinsics, p, color=None):
     iteratively re-selected least squares; for a true plane the quadratic terms are zero (1 / z is linear in u, v).
     """
     rows, cols = depth.shape
-    camera = _camera_for(intrinsics, depth.shape)
+    camera = intrinsics_for_image(intrinsics, depth.shape)
     kinds = {'auto': ('z', 'range'), 'z': ('z',), 'range': ('range',)}.get(p['depth_kind'])
     if kinds is None:
         raise InputError(f"depth_kind must be 'z', 'range' or 'auto', got {p['depth_kind']!r}")
@@ -780,13 +780,6 @@ def _table_region(table: np.ndarray) -> np.ndarray:
     region = np.zeros(table.shape, np.uint8)
     cv2.fillConvexPoly(region, hull, 1)
     return region > 0
-
-
-def _camera_for(intrinsics: CameraIntrinsics | None, shape) -> CameraIntrinsics:
-    """The given intrinsics scaled to the image, or the Kinect's default ones when none are known."""
-    rows, cols = shape
-    camera = intrinsics if intrinsics is not None else CameraIntrinsics.kinect_default().scaled(cols, rows)
-    return camera if (camera.width, camera.height) == (cols, rows) else camera.scaled(cols, rows)
 
 
 def _as_depth(depth, name: str) -> np.ndarray:

@@ -18,12 +18,14 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+# atan(0.84): contact normals within this of the closing axis hold by friction (one value for the oracle and the
+# run-time check that mirrors it)
+from deepgrasp_ros.core.grasp_check import FRICTION_CONE_DEG
 from deepgrasp_ros.core.rectangles import rectangle_corners, rectangle_params, rectangles_inside_image
 from deepgrasp_ros.sim.camera import project_points, transform_points
 from deepgrasp_ros.sim.grasp_frame import GraspFrame, grasp_frame_from_rectangle
 from deepgrasp_ros.sim.gripper import GripperSpec
 
-FRICTION_CONE_DEG = 40.0            # atan(0.84): contact normals within this of the closing axis hold by friction
 RAY_START_BEFORE_M = 0.25           # rays from above start this far before the surface point
 LABEL_SPEC = GripperSpec('label', open_width_m=0.085, closed_width_m=0.0)   # generic labels (Cornell labels do
 # not depend on one gripper); the per-setting physics check uses each setting's own spec
