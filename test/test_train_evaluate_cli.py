@@ -137,3 +137,35 @@ def test_help_explains(command, capsys):
     with pytest.raises(SystemExit):
         cli.main([command, '--help'])
     assert '--json' in capsys.readouterr().out
+
+
+def test_detection_cross_validation_searches_every_test_image_once_per_row(tmp_path, capsys):
+    """`evaluate --cv --detection`: both networks per fold, Table III rows pooled over folds that share no object."""
+    data = write_boxes(tmp_path / 'data', images=12, objects=6)
+    report = tmp_path / 'dcv.json'
+    assert cli.main(['evaluate', '--data', str(data), '--cv', '2', '--split', 'object', '--detection',
+                     '--variants', 'full,l1_only', '--hidden', '5', '--small-hidden', '3', '--sae-iters', '3',
+                     '--epochs', '2', '--epoch-iters', '2', '--val-rectangles', '0', '--json', str(report),
+                     '--no-progress']) == 0
+    result = json.loads(report.read_text())
+    cv = result['detection_cv']
+    assert not result['partial'] and cv['folds_run'] == 2
+    assert set(cv['rows']) == {'two_stage', 'first_pass', 'second_pass', 'chance', 'control', 'l1'}
+    for row in cv['rows'].values():
+        assert row['images'] == 12 and len(row['fold_rectangle_metric']) == 2
+        assert 0 <= row['rectangle_metric'] <= 1 and 0 <= row['point_metric'] <= 1
+    object_of = {int(line.split()[0]): line.split()[1] for line in (data / 'objects.txt').read_text().splitlines()}
+    first, second = ({object_of[n] for n in fold['test_image_numbers']} for fold in cv['folds'])
+    assert first and second and not first & second          # object-wise: no object tested in two folds
+    assert sum(f['test_images'] for f in cv['folds']) == 12
+    for fold in cv['folds']:
+        assert 0 <= fold['variants']['full']['recognition_accuracy_large'] <= 1
+    assert 'SAE, L1 reg.' in result['markdown'] and 'SAE, struct. reg. two-stage' in result['markdown']
+    assert 'Rectangle metric per fold' in capsys.readouterr().out
+
+
+def test_detection_cross_validation_refuses_variants_without_a_table_iii_row(tmp_path, capsys):
+    data = write_boxes(tmp_path / 'data', images=6, objects=3)
+    assert cli.main(['evaluate', '--data', str(data), '--cv', '2', '--detection', '--variants', 'depth_only',
+                     '--no-progress']) == 2
+    assert 'depth_only' in capsys.readouterr().err

@@ -17,7 +17,13 @@ Two modes (DESIGN.md section 8):
       Train and test per fold: a separate validation set of whole objects/images (about --val-rectangles
       rectangles, not in any fold) is taken out first and chooses the fine-tuning epoch per fold; the rest is split
       into k folds (object-wise: all images of an object in one fold). One large network per fold and variant.
-      Prints and stores Markdown tables in the layout of the paper's Tables I and II (and III with --detection).
+      Prints and stores Markdown tables in the layout of the paper's Tables I and II.
+
+  deepgrasp evaluate --data DIR --cv 5 --split object --detection [--variants full,l1_only,...] --json OUT
+      Detection CV (the paper's Table III): the same validation set and folds, but per fold and variant both
+      networks (small --small-hidden, large --hidden) are trained and every test image is searched; rows two-stage,
+      1st pass only, 2nd pass only, chance and the control for the full method, two-stage for each ablation,
+      pooled over the folds and per fold. On simulated data also the oracle's verdict and the grasp check row.
 
 Recognition accuracy = fraction of rectangles whose sign of the network's logit matches the label. Fractions in
 the JSON are 0..1."""
@@ -45,6 +51,12 @@ def register(subparsers) -> None:
     parser.add_argument('--seed', type=int, default=0, help='seed for folds, validation split, initialisation')
     parser.add_argument('--profile', default='dataset', help='detection search profile (config/detector.yaml)')
     parser.add_argument('--no-detection', action='store_true', help='model mode: recognition only')
+    parser.add_argument('--detection', action='store_true',
+                        help='CV mode: detection CV (paper Table III) instead of recognition: both networks '
+                             '(--small-hidden, --hidden) trained per fold and variant, then the test folds\' '
+                             'images searched (variants: full, l1_only, separate_modalities, no_mask_scaling)')
+    parser.add_argument('--small-hidden', type=int, default=50, metavar='K',
+                        help='detection CV: hidden units per layer of the small network (50)')
     parser.add_argument('--no-oracle', action='store_true',
                         help='simulated datasets: skip the oracle\'s verdict on each top rectangle (by default the '
                              'scene of every image is rebuilt from pcdNNNNmeta.json and the labelling oracle judges '
@@ -66,6 +78,17 @@ def _oracle_judge(dataset, numbers, wanted: bool):
     return OracleJudge() if is_sim_record(first.meta) else None
 
 
+def _check_gripper(profile: str, judge):
+    """The depth-only grasp check judges the pose its consumer executes: with the simulator's judge, the oracle's
+    conversion (its normal fit radius); otherwise the detector's default."""
+    if judge is None:
+        return None
+    from deepgrasp_ros.core.candidates import load_profile
+    from deepgrasp_ros.core.grasp_check import GripperGeometry
+    from deepgrasp_ros.sim.grasp_frame import NORMAL_RADIUS_M
+    return GripperGeometry.for_opening(load_profile(profile).opening_m, normal_radius_m=NORMAL_RADIUS_M)
+
+
 def _detection(model_dir, data, numbers, profile: str, progress: bool, oracle: bool = True) -> dict:
     """Detection metrics of the cascade, its two single passes, chance and the control baseline (paper Table III
     rows), through the detection helper's core/detection_metrics and core/detector; on simulated datasets also the
@@ -80,13 +103,7 @@ def _detection(model_dir, data, numbers, profile: str, progress: bool, oracle: b
     from deepgrasp_ros.core.cornell import CornellDataset, iterate_dataset
     dataset = CornellDataset(data)
     judge = _oracle_judge(dataset, list(numbers), oracle)
-    # the depth-only grasp check judges the pose its consumer executes: here the simulator oracle's conversion
-    gripper = None
-    if judge is not None:
-        from deepgrasp_ros.core.grasp_check import GripperGeometry
-        from deepgrasp_ros.core.candidates import load_profile
-        from deepgrasp_ros.sim.grasp_frame import NORMAL_RADIUS_M
-        gripper = GripperGeometry.for_opening(load_profile(profile).opening_m, normal_radius_m=NORMAL_RADIUS_M)
+    gripper = _check_gripper(profile, judge)
     detector = detector_module.load_detector(model_dir, profile=profile, mode='cascade', grasp_check=False,
                                              gripper=gripper)
     try:
@@ -182,6 +199,8 @@ def run(args) -> int:
                 Path(args.json).write_text(json.dumps(snapshot, indent=2, default=_json_default) + '\n',
                                            encoding='utf-8')
 
+        if args.detection:
+            return _detection_cv(args, rects, names, config, result, progress)
         cv = rec.cross_validate(rects, names, config, args.split, args.cv, args.seed, args.folds,
                                 args.val_rectangles, progress, on_fold=save_partial)
         result['cv'] = cv
@@ -192,11 +211,8 @@ def run(args) -> int:
                               for k, v in cv['variants'].items()}
         main_variant = 'full' if 'full' in cv['variants'] else names[0]
         result['recognition_accuracy'] = cv['variants'][main_variant]['recognition_accuracy']
-        # Deliberate gap: per-fold detection needs both networks per fold and the detector; run
-        # `deepgrasp evaluate --model` on a held-out dataset for detection numbers.
         result['detection'] = {'rectangle_metric': None, 'point_metric': None,
-                               'note': 'cross-validation reports recognition only; use --model on a held-out '
-                                       'dataset for detection'}
+                               'note': 'recognition CV; add --detection for the detection CV (Table III)'}
         markdown = rec.markdown_tables(cv)
         print(markdown)
     result['markdown'] = markdown
@@ -205,6 +221,45 @@ def run(args) -> int:
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(result, indent=2, default=_json_default) + '\n', encoding='utf-8')
+    return 0
+
+
+def _write_json(path, result: dict) -> None:
+    import json
+    from pathlib import Path
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    Path(path).write_text(json.dumps(result, indent=2, default=_json_default) + '\n', encoding='utf-8')
+
+
+def _detection_cv(args, rects, variants, config, result: dict, progress: bool) -> int:
+    """`--cv K --detection`: core.detection_cv with the simulator's oracle judge where the data records scenes."""
+    from pathlib import Path
+
+    from deepgrasp_ros.core.candidates import load_profile
+    from deepgrasp_ros.core.cornell import CornellDataset
+    from deepgrasp_ros.core.detection_cv import cross_validate_detection, detection_cv_markdown
+
+    load_profile(args.profile)   # a bad profile name fails before any training
+    judge = _oracle_judge(CornellDataset(args.data), rects.images, not args.no_oracle)
+    title = f'Detection (%), {args.split}-wise {args.cv}-fold CV: {len(rects.images)} images of {args.data}'
+
+    def save(partial, final=False):
+        if args.json:
+            _write_json(args.json, dict(result, detection_cv=partial, partial=not final,
+                                        markdown=detection_cv_markdown(partial, title)))
+    try:
+        cv = cross_validate_detection(rects, args.data, variants, config, args.split, args.cv, args.seed, args.folds,
+                                      args.val_rectangles, args.profile, judge, _check_gripper(args.profile, judge),
+                                      checked=judge is not None, small_hidden=(args.small_hidden,) * 2,
+                                      large_hidden=(args.hidden,) * 2, progress=progress, on_fold=save)
+    finally:
+        if judge is not None:
+            judge.close()
+    markdown = detection_cv_markdown(cv, title)
+    print(markdown)
+    save(cv, final=True)
+    if args.markdown:
+        Path(args.markdown).write_text(markdown, encoding='utf-8')
     return 0
 
 

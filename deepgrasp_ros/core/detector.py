@@ -370,6 +370,14 @@ class GraspDetector:
             raise InputError(f'detection mode {self.mode!r} needs a model; only mode "chance" runs without one')
 
     # ------------------------------------------------------------------------------------------------------------
+    def _window_scorer(self) -> 'WindowScorer | None':
+        """One WindowScorer per model, kept across frames, so that its per-window weights are cut out once."""
+        if not WindowScorer.supports(self.model):
+            return None
+        if getattr(self, '_scorer', None) is None or self._scorer.model is not self.model:
+            self._scorer = WindowScorer(self.model)
+        return self._scorer
+
     def object_mask(self, color, depth, mask=None, intrinsics=None, background_color=None, background_depth=None):
         """(bool mask of the largest object, segmentation method or None when a mask was given)."""
         if mask is not None:
@@ -454,7 +462,7 @@ class GraspDetector:
         rng = np.random.default_rng(self.seed)
         total = 0
         heat = {'angle_index': [], 'left': [], 'right': [], 'score': []} if heatmap else None
-        scorer = WindowScorer(self.model) if need_features and WindowScorer.supports(self.model) else None
+        scorer = self._window_scorer() if need_features else None
         nets = [net for net, needed in (('small', need_small), ('large', need_large_all)) if needed]
         for angle in iterate_candidates(frame, region, profile):
             for chunk in _chunks(angle.boxes, CHUNK):

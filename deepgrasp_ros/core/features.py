@@ -431,9 +431,7 @@ class RotatedCanvas:
 
     def box_patches(self, rows: np.ndarray, cols: np.ndarray, h: int, w: int) -> np.ndarray:
         """(N, 8, h, w) aligned patches of boxes of one size, sliced from the canvas (what the reference samples)."""
-        from numpy.lib.stride_tricks import sliding_window_view
-
-        windows = sliding_window_view(self.planes, (h, w), axis=(1, 2))  # (8, Hc - h + 1, Wc - w + 1, h, w)
+        windows = _windows(_windows(self.planes, h, 1), w, 2)   # (8, Hc - h + 1, Wc - w + 1, h, w)
         return np.ascontiguousarray(np.moveaxis(windows[:, rows, cols], 0, 1))
 
     def _column_pass(self, col_starts: np.ndarray, w: int, rw: int):
@@ -441,9 +439,7 @@ class RotatedCanvas:
         key = (w, rw, col_starts.tobytes())
         cached = self._columns.get(key)
         if cached is None:
-            from numpy.lib.stride_tricks import sliding_window_view
-
-            windows = sliding_window_view(self.planes, w, axis=2)[:, :, col_starts]  # (8, Hc, n, w)
+            windows = _windows(self.planes, w, 2)[:, :, col_starts]  # (8, Hc, n, w)
             cached = _resize_columns(np.ascontiguousarray(np.moveaxis(windows, 2, 0)), rw)
             self._columns[key] = cached
         return cached
@@ -463,8 +459,6 @@ class RotatedCanvas:
     def box_resized(self, rows, cols, h: int, w: int, column_grid=None) -> tuple[np.ndarray, np.ndarray]:
         """The boxes resized into the receptive field, before padding: depth float64 (N, rh, rw) and Y, U, V,
         valid, nx, ny, nz float32 (N, 7, rh, rw) (see `ResizedBoxes`)."""
-        from numpy.lib.stride_tricks import sliding_window_view
-
         rows = np.asarray(rows, dtype=np.int64)
         cols = np.asarray(cols, dtype=np.int64)
         rh, rw = fitted_size(h, w)
@@ -473,8 +467,8 @@ class RotatedCanvas:
         if np.any(index >= len(grid)) or np.any(grid[np.minimum(index, len(grid) - 1)] != cols):
             raise InputError('box columns must all lie on the given column grid')
         depth_c, rest_c = self._column_pass(grid, w, rw)
-        depth = sliding_window_view(depth_c, h, axis=1)[index, rows]          # (N, rw, h)
-        rest = sliding_window_view(rest_c, h, axis=2)[index, :, rows]        # (N, 7, rw, h)
+        depth = _windows(depth_c, h, 1)[index, rows]          # (N, rw, h)
+        rest = _windows(rest_c, h, 2)[index, :, rows]        # (N, 7, rw, h)
         return _resize_rows(np.swapaxes(depth, 1, 2), np.swapaxes(rest, 2, 3), rh)
 
 
@@ -499,6 +493,17 @@ class ResizedBoxes:
 
     def features(self) -> FeatureBatch:
         return _assemble(self.depth, self.rest)
+
+
+def _windows(array: np.ndarray, size: int, axis: int) -> np.ndarray:
+    """Read-only view of every window of `size` along `axis` (moved to the end): what numpy's
+    sliding_window_view(array, size, axis) returns, without its argument handling, which cost more than the
+    slicing itself at the ~800 calls per detected frame."""
+    if not 0 < size <= array.shape[axis]:
+        raise InputError(f'window of {size} does not fit an axis of length {array.shape[axis]}')
+    shape = array.shape[:axis] + (array.shape[axis] - size + 1,) + array.shape[axis + 1:] + (size,)
+    strides = array.strides + (array.strides[axis],)
+    return np.lib.stride_tricks.as_strided(array, shape, strides, writeable=False)
 
 
 def _sample_image_bilinear(image: np.ndarray, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
