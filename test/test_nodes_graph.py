@@ -266,6 +266,7 @@ def refuse(graph, color=None, depth=None, info=None, settle: float = 0.3, expect
     """
     node, probe, rectangles = graph
     message = ''
+    seen = []
     for _ in range(4):
         if restamp:
             stamp = probe.node.get_clock().now().to_msg()
@@ -282,8 +283,12 @@ def refuse(graph, color=None, depth=None, info=None, settle: float = 0.3, expect
         assert len(rectangles) == before, 'a rectangle was published for a refused frame'
         assert not response.success, response.message
         message = response.message
+        seen.append(message)
         if expect is None or expect in message:
             break
+    else:   # say what the node answered each time (a flake here was once seen and could not be read back)
+        raise AssertionError(f'never refused with {expect!r}; the {len(seen)} answers: {seen}\n'
+                             f'node log (tail):\n{node.log()[-3000:]}')
     return message
 
 

@@ -404,3 +404,25 @@ def test_colour_background_only_like_the_cornell_dataset():
     result = segment_objects(color, depth, CAMERA, background_color=background_color)
     assert result.method == 'background' and result.info['cue'] == 'color'
     assert result.count == 3 and min(best_ious(scene.labels, result.labels)) > 0.9
+
+
+def test_fast_morphology_gives_scipys_pixels():
+    """binary_open / propagate / fill_holes replace scipy's iterate-until-stable versions: the same pixels."""
+    from scipy import ndimage
+
+    from deepgrasp_ros.core.segmentation import binary_open, fill_holes, propagate
+
+    rng = np.random.default_rng(4)
+    for trial in range(120):
+        h, w = (int(v) for v in rng.integers(1, 50, 2))
+        if trial % 2:
+            mask = ndimage.gaussian_filter(rng.random((h, w)), 1.5) > 0.5   # blobs with holes and bays
+        else:
+            mask = rng.random((h, w)) < rng.uniform(0.3, 0.8)
+        seeds = rng.random((h, w)) < 0.03      # some outside the mask: they spread into it as in scipy
+        for size in (3, 5):
+            assert np.array_equal(binary_open(mask, size), ndimage.binary_opening(mask, np.ones((size, size))))
+        assert np.array_equal(propagate(seeds, mask), ndimage.binary_propagation(seeds, mask=mask))
+        assert np.array_equal(propagate(seeds, mask, np.ones((3, 3), bool)),
+                              ndimage.binary_propagation(seeds, np.ones((3, 3), bool), mask=mask))
+        assert np.array_equal(fill_holes(mask), ndimage.binary_fill_holes(mask))

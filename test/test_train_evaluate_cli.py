@@ -169,3 +169,27 @@ def test_detection_cross_validation_refuses_variants_without_a_table_iii_row(tmp
     assert cli.main(['evaluate', '--data', str(data), '--cv', '2', '--detection', '--variants', 'depth_only',
                      '--no-progress']) == 2
     assert 'depth_only' in capsys.readouterr().err
+
+
+def test_recognition_accuracy_by_kind_of_simulated_label(tmp_path):
+    """Simulated datasets name every negative's kind; accuracy per kind says which ones a model confuses."""
+    from deepgrasp_ros.core.features import FeatureBatch
+    from deepgrasp_ros.core.recognition_eval import RectangleSet, accuracy_by_kind, rectangle_kinds
+
+    (tmp_path / 'dataset.json').write_text(json.dumps({'images': [
+        {'number': 100, 'negative_kinds': ['long_side', 'over_edge']},
+        {'number': 101, 'negative_kinds': ['misaligned']},            # but two negatives were loaded: unknown
+    ]}))
+    labels = np.array([True, True, False, False, True, False, False])
+    shape = (len(labels), 7, 24, 24)
+    rects = RectangleSet(FeatureBatch(np.zeros(shape, np.float32), np.zeros(shape, bool)), labels,
+                         np.array([100, 100, 100, 100, 101, 101, 101]))
+    kinds = rectangle_kinds(tmp_path, rects)
+    assert kinds.tolist() == ['positive', 'positive', 'long_side', 'over_edge', 'unknown', 'unknown', 'unknown']
+    logits = np.array([1.0, -1.0, 1.0, -1.0, 1.0, -1.0, 1.0])
+    table = accuracy_by_kind(logits, labels, kinds)
+    assert table['positive'] == {'rectangles': 2, 'accuracy': 0.5}
+    assert table['long_side']['accuracy'] == 0.0 and table['over_edge']['accuracy'] == 1.0
+    assert list(table)[0] == 'unknown'         # most frequent first
+    (tmp_path / 'dataset.json').write_text(json.dumps({'seed': 1}))   # Cornell-like: no kinds
+    assert rectangle_kinds(tmp_path, rects) is None

@@ -156,6 +156,11 @@ def run(args) -> int:
         seen = sorted(set(rects.object_ids.values()) & trained_on)
         result.update({'model': str(model_dir), 'recognition_accuracy': large,
                        'recognition_accuracy_small': small, 'objects_also_in_training': seen})
+        kinds = rec.rectangle_kinds(data, rects)
+        if kinds is not None:   # simulated labels: which kinds of rectangle the networks get wrong
+            result['recognition_by_kind'] = {
+                'large': rec.accuracy_by_kind(model.large.logits(inputs), rects.labels, kinds),
+                'small': rec.accuracy_by_kind(model.small.logits(inputs), rects.labels, kinds)}
         result['detection'] = ({'rectangle_metric': None, 'point_metric': None, 'note': 'disabled (--no-detection)'}
                                if args.no_detection else
                                _detection(model_dir, data, rects.images, args.profile, progress,
@@ -163,6 +168,10 @@ def run(args) -> int:
         det = result['detection']
         print(f'recognition accuracy: large {100 * large:.1f}%, small {100 * small:.1f}% on {len(rects)} rectangles '
               f'of {len(rects.images)} images')
+        if 'recognition_by_kind' in result:
+            print('recognition accuracy by kind (large network): ' + ', '.join(
+                f"{kind} {100 * entry['accuracy']:.1f}% of {entry['rectangles']}"
+                for kind, entry in result['recognition_by_kind']['large'].items()))
         if det.get('rectangle_metric') is not None:
             oracle_text = ('' if det.get('oracle_metric') is None else
                            f", oracle-judged grasps {100 * det['oracle_metric']:.1f}%")

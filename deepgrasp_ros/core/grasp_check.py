@@ -34,6 +34,11 @@ import numpy as np
 from deepgrasp_ros.core.rgbd import CameraIntrinsics, backproject
 from deepgrasp_ros.errors import InputError
 
+# finger geometry of the simulator's parallel-jaw grippers (sim/gripper.py GripperSpec takes these defaults too)
+FINGER_THICKNESS_M = 0.01
+FINGER_LENGTH_M = 0.05
+MAX_INSERTION_M = 0.03            # how far past the seen surface the finger tips go (at most)
+TIP_CLEARANCE_M = 0.004           # finger tips stay this far above the table
 MIN_BLOCKING_POINTS = 2           # a single surface point in a footprint is noise or a mixed edge pixel
 BLOCKING_MARGIN_M = 0.001         # surface less than this below the tip level still blocks (the oracle: 2 mm)
 FRICTION_CONE_DEG = 40.0          # atan(0.84): sim/oracle.py judges contacts with the same cone
@@ -50,10 +55,10 @@ class GripperGeometry:
 
     open_width_m: float = 0.085
     closed_width_m: float = 0.0
-    finger_thickness_m: float = 0.01
-    finger_length_m: float = 0.05
-    max_insertion_m: float = 0.03
-    tip_clearance_m: float = 0.004
+    finger_thickness_m: float = FINGER_THICKNESS_M
+    finger_length_m: float = FINGER_LENGTH_M
+    max_insertion_m: float = MAX_INSERTION_M
+    tip_clearance_m: float = TIP_CLEARANCE_M
     plate_length_m: float | None = None     # finger pad width along the plates; None: the rectangle's plate length
     # the rectangle -> pose conversion of whoever executes the grasp (core.grasp_pose's normal fit radius): the
     # check judges the pose that will be executed

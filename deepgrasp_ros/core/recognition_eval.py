@@ -172,6 +172,44 @@ def rectangles_cached(folder, cache=None, progress: bool = False, max_images: in
     return rects
 
 
+def rectangle_kinds(folder, rects: RectangleSet) -> np.ndarray | None:
+    """The kind of every labelled rectangle ('positive', or the simulator's negative kind: 'misaligned',
+    'long_side', 'too_wide', 'over_edge', 'failed_candidate', 'table'), from the `negative_kinds` the simulator
+    writes per image into DIR/dataset.json; 'unknown' where an image's counts do not match (rectangles skipped
+    for NaN). None for datasets without kinds (Cornell). Search samples are 'search'."""
+    import json
+
+    path = Path(folder) / 'dataset.json'
+    try:
+        images = json.loads(path.read_text(encoding='utf-8')).get('images')
+    except (OSError, ValueError):
+        return None
+    if not isinstance(images, list) or not any('negative_kinds' in im for im in images if isinstance(im, dict)):
+        return None
+    negative_kinds = {int(im['number']): list(im.get('negative_kinds') or []) for im in images
+                      if isinstance(im, dict) and 'number' in im}
+    kinds = np.full(len(rects), 'unknown', dtype=object)
+    kinds[rects.search] = 'search'
+    labelled = np.flatnonzero(~rects.search)
+    numbers = rects.image_numbers[labelled]
+    for number in np.unique(numbers):
+        rows = labelled[numbers == number]            # positives first, then negatives (load_rectangles)
+        truth = rects.labels[rows]
+        names = negative_kinds.get(int(number))
+        if names is None or len(names) != np.count_nonzero(~truth) or truth[np.count_nonzero(truth):].any():
+            continue
+        kinds[rows] = ['positive'] * int(np.count_nonzero(truth)) + names
+    return kinds
+
+
+def accuracy_by_kind(logits: np.ndarray, labels: np.ndarray, kinds: np.ndarray) -> dict:
+    """{kind: {'rectangles': n, 'accuracy': fraction right}}, most frequent kind first."""
+    right = (np.asarray(logits) > 0) == np.asarray(labels, bool)
+    names, counts = np.unique(kinds.astype(str), return_counts=True)
+    return {str(name): {'rectangles': int(count), 'accuracy': float(right[kinds == name].mean())}
+            for name, count in sorted(zip(names, counts), key=lambda item: -item[1])}
+
+
 def reserved_objects(object_ids: dict) -> list[int]:
     """Object ids 900..999 (random_urdfs reserved for final testing) present in a dataset."""
     return sorted({int(o) for o in object_ids.values() if 900 <= int(o) <= 999})

@@ -245,7 +245,7 @@ def clean_labels(foreground: np.ndarray, min_area_px: int, dilation_px: int = 0)
     order = [index + 1 for index in np.argsort(-areas, kind='stable') if areas[index] >= min_area_px]
     out = np.zeros(foreground.shape, np.int32)
     for new_label, old_label in enumerate(order, start=1):
-        region = ndimage.binary_fill_holes(labels == old_label)
+        region = fill_holes(labels == old_label)
         out[region & (out == 0)] = new_label
     return grow_labels(out, dilation_px) if dilation_px > 0 else out
 
@@ -489,7 +489,47 @@ def _background_foreground(color, depth, background_color, background_depth, p) 
 
 def _despeckle(mask: np.ndarray) -> np.ndarray:
     """3x3 opening: removes isolated noisy pixels of the depth test (before colour restores thin parts)."""
-    return ndimage.binary_opening(mask, structure=np.ones((3, 3), bool))
+    return binary_open(mask, 3)
+
+
+# Exact equivalents of scipy.ndimage's binary_opening, binary_propagation and binary_fill_holes (tests compare them
+# on random masks): scipy dilates pixel by pixel until nothing changes, one full-image pass per step, which cost a
+# third of a segmentation; OpenCV's morphology and one connected-component labelling give the same pixels.
+_CROSS = ndimage.generate_binary_structure(2, 1)
+
+
+def binary_open(mask: np.ndarray, size: int) -> np.ndarray:
+    """ndimage.binary_opening(mask, structure=np.ones((size, size))) (outside the image counts as empty)."""
+    kernel = np.ones((size, size), np.uint8)
+    return cv2.morphologyEx(mask.astype(np.uint8), cv2.MORPH_OPEN, kernel, borderType=cv2.BORDER_CONSTANT,
+                            borderValue=0) > 0
+
+
+def propagate(seeds: np.ndarray, mask: np.ndarray, structure: np.ndarray | None = None) -> np.ndarray:
+    """ndimage.binary_propagation(seeds, structure, mask): the seeds and every mask pixel connected to one."""
+    seeds = np.asarray(seeds, bool)
+    labels, count = ndimage.label(np.asarray(mask, bool) | seeds, structure=_CROSS if structure is None else structure)
+    if count == 0:
+        return np.zeros(seeds.shape, bool)
+    reached = np.zeros(count + 1, bool)
+    reached[labels[seeds]] = True
+    reached[0] = False
+    return reached[labels]
+
+
+def fill_holes(region: np.ndarray) -> np.ndarray:
+    """ndimage.binary_fill_holes(region): background not 4-connected to the image border becomes region. Works
+    on the region's bounding box (holes lie inside it), padded by one empty pixel that joins all outside."""
+    region = np.asarray(region, bool)
+    rows, cols = np.nonzero(region.any(axis=1))[0], np.nonzero(region.any(axis=0))[0]
+    if rows.size == 0:
+        return region.copy()
+    r0, r1, c0, c1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
+    padded = np.pad(region[r0:r1, c0:c1], 1)
+    background, _ = ndimage.label(~padded, structure=_CROSS)
+    out = region.copy()
+    out[r0:r1, c0:c1] = (background != background[0, 0])[1:-1, 1:-1]
+    return out
 
 
 def _grow_by_color(seeds: np.ndarray, color, reference_color, p, departure: np.ndarray) -> np.ndarray:
@@ -508,7 +548,7 @@ def _grow_by_color(seeds: np.ndarray, color, reference_color, p, departure: np.n
     changed = (_color_difference(color, reference_color, p) > p['color_threshold']) & \
         ~_shadow_like(color, reference_color)
     allowed = changed & dilate(seeds, int(p['color_grow_px']))
-    grown = seeds | ndimage.binary_propagation(seeds & allowed, mask=allowed)
+    grown = seeds | propagate(seeds & allowed, allowed)
     blobs, count = ndimage.label(_despeckle(changed) & ~dilate(grown, 1), structure=np.ones((3, 3), int))
     if count:
         accepted = np.zeros(seeds.shape, bool)
@@ -519,7 +559,7 @@ def _grow_by_color(seeds: np.ndarray, color, reference_color, p, departure: np.n
             values = values[np.isfinite(values)]
             if region.sum() >= 4 and values.size >= 0.2 * region.sum() and float(np.median(values)) > minimum:
                 accepted[piece] |= region
-        grown |= ndimage.binary_propagation(accepted, structure=np.ones((3, 3), bool), mask=changed | accepted)
+        grown |= propagate(accepted, changed | accepted, np.ones((3, 3), bool))
     return grown
 
 
@@ -595,7 +635,7 @@ def _plane_foreground(depth, intrinsics, p, color=None):
         # thin ends of flat objects without letting noise in.
         strong = (rise > threshold) & (rise < p['max_height_m'])
         weak = (rise > 0.5 * threshold) & (rise < p['max_height_m'])
-    foreground = _despeckle(ndimage.binary_propagation(strong, mask=weak) & region)
+    foreground = _despeckle(propagate(strong, weak) & region)
     if color is not None:
         # the bare table's own colour around each place stands in for the background colour
         reference = _local_table_color(color, table & ~not_table)
@@ -770,7 +810,7 @@ def _ransac_plane(points, p):
 
 def _table_region(table: np.ndarray) -> np.ndarray:
     """Filled convex hull of the table's inlier pixels (after removing stray inliers elsewhere in the image)."""
-    table = ndimage.binary_opening(table, structure=np.ones((5, 5), bool))
+    table = binary_open(table, 5)
     labels, count = ndimage.label(table)
     if count == 0:
         return np.zeros(table.shape, bool)

@@ -15,6 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from deepgrasp_ros.core.grasp_check import (FINGER_LENGTH_M, FINGER_THICKNESS_M, MAX_INSERTION_M,
+                                            TIP_CLEARANCE_M)
 from deepgrasp_ros.core.transforms import quaternion_from_matrix
 from deepgrasp_ros.errors import InputError
 from deepgrasp_ros.sim.scene import PHYSICS_HZ
@@ -25,10 +27,10 @@ class GripperSpec:
     name: str
     open_width_m: float
     closed_width_m: float
-    finger_thickness_m: float = 0.01
-    finger_length_m: float = 0.05
-    max_insertion_m: float = 0.03      # how far past the seen surface the finger tips go (at most)
-    tip_clearance_m: float = 0.004     # finger tips stay this far above the table
+    finger_thickness_m: float = FINGER_THICKNESS_M
+    finger_length_m: float = FINGER_LENGTH_M
+    max_insertion_m: float = MAX_INSERTION_M
+    tip_clearance_m: float = TIP_CLEARANCE_M
     grip_force_n: float = 40.0
     friction: float = 0.9
 
