@@ -175,7 +175,9 @@ class WindowScorer:
                 and type(getattr(model, 'large', None)) is GraspNetwork)
 
     def inputs(self, boxes) -> tuple[np.ndarray, tuple]:
-        """(X (N, R * rh * rw) float32, window): the network inputs at the content window only."""
+        """(X (N, R * rh * rw) float32, window): the network inputs at the content window only, for `logits`
+        (for the 7-channel model each channel is short of a constant factor that `logits` folds into the weights:
+        `_channel_factors`)."""
         r0, c0, rh, rw = boxes.window
         n = boxes.depth.shape[0]
         valid = boxes.depth_valid()
@@ -222,27 +224,50 @@ class WindowScorer:
         return centred, count
 
     def _inputs_all_channels(self, boxes, valid: np.ndarray) -> np.ndarray:
-        """The 7-channel case with whole channel groups per numpy call (the same arithmetic as the loop)."""
-        r0, c0, rh, rw = boxes.window
+        """The 7-channel case in fewer passes: the per-channel constants (1 / std, the colour scale, and the
+        colour modes' mask-based scaling, which is the same for every box of a window) are folded into the
+        first-layer weights (`_window_weights`), so the inputs here are only (value - mean) * valid * a, with a the
+        per-box scaling of the depth and normal modes, and (colour - mean') for Y U V. Same logits (tested)."""
+        window = boxes.window
         n = boxes.depth.shape[0]
-        means = self.means[:, r0:r0 + rh, c0:c0 + rw]
-        vf = valid.astype(np.float32)
-        x = np.empty((n, 7, rh, rw), np.float32)
+        means = self._window_means(window)
+        x = np.empty((n, 7) + window[2:], np.float32)
         whitened, count = self._depth_whitened(boxes.depth, valid)
-        np.subtract(whitened, means[0], out=x[:, 0])
-        x[:, 0] *= vf
-        np.multiply(boxes.rest[:, 0:3], self._color_vector, out=x[:, 1:4])
-        x[:, 1:4] -= means[1:4]
-        np.subtract(boxes.rest[:, 4:7], means[4:7], out=x[:, 4:7])
-        x[:, 4:7] *= vf[:, None]
-        scale = np.broadcast_to(self.inv_std[None, :], (n, 7)).copy()
         if self.pre.mask_scaling:
-            frac = np.empty((n, 7), np.float32)
-            frac[:, [0, 4, 5, 6]] = (count / (self.patch * self.patch))[:, None]
-            frac[:, 1:4] = rh * rw / (self.patch * self.patch)
-            scale /= np.maximum(frac, np.float32(self.pre.cap_fraction))
-        x *= scale[:, :, None, None]
+            per_box = 1.0 / np.maximum(count / (self.patch * self.patch), self.pre.cap_fraction)
+        else:
+            per_box = np.ones(n)
+        weight = valid * per_box.astype(np.float32)[:, None, None]          # valid * a, (N, rh, rw)
+        np.subtract(whitened, means[0], out=x[:, 0])
+        x[:, 0] *= weight
+        np.subtract(boxes.rest[:, 0:3], means[1:4], out=x[:, 1:4])
+        np.subtract(boxes.rest[:, 4:7], means[4:7], out=x[:, 4:7])
+        x[:, 4:7] *= weight[:, None]
         return x.reshape(n, -1)
+
+    def _window_means(self, window: tuple) -> np.ndarray:
+        """Per-feature means of one content window in the units of `_inputs_all_channels` (colour means divided
+        by the colour scale, since the raw planes are used there)."""
+        key = ('means', window)
+        means = self._weights.get(key)
+        if means is None:
+            r0, c0, rh, rw = window
+            means = self.means[:, r0:r0 + rh, c0:c0 + rw].copy()
+            means[1:4] /= self._color_vector[0]
+            self._weights[key] = means
+        return means
+
+    def _channel_factors(self, window: tuple) -> np.ndarray:
+        """(7,) what `_inputs_all_channels` leaves out per channel, folded into the weights: 1 / std, and for
+        Y U V also the colour scale and their mask-based scaling (one value per window)."""
+        if self.channels != list(range(7)):
+            return np.ones(self.r)
+        factors = self.inv_std.astype(np.float64).copy()
+        _, _, rh, rw = window
+        color = 1.0 / max(rh * rw / float(self.patch * self.patch), self.pre.cap_fraction) \
+            if self.pre.mask_scaling else 1.0
+        factors[1:4] *= self._color_vector.reshape(3).astype(np.float64) * color
+        return factors
 
     def logits(self, net_name: str, x: np.ndarray, window: tuple) -> np.ndarray:
         """Positive-class logits of network `net_name` ('small' or 'large') for window inputs (torch matmuls, so
@@ -255,7 +280,8 @@ class WindowScorer:
             net = getattr(self.model, net_name)
             r0, c0, rh, rw = window
             k1 = net.w1.shape[1]
-            w1 = net.w1.reshape(self.r, self.patch, self.patch, k1)[:, r0:r0 + rh, c0:c0 + rw].reshape(-1, k1)
+            w1 = net.w1.reshape(self.r, self.patch, self.patch, k1)[:, r0:r0 + rh, c0:c0 + rw]
+            w1 = (w1 * self._channel_factors(window)[:, None, None, None]).reshape(-1, k1)
             weights = tuple(torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32))
                             for a in (w1, net.b1, net.w2, net.b2, net.w3, np.asarray(net.b3).reshape(1)))
             self._weights[key] = weights

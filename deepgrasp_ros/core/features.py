@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Sequence
 
 import numpy as np
@@ -103,6 +103,15 @@ class PreparedFrame:
 
     planes: np.ndarray
     valid_depth: np.ndarray
+    _planes_f64: object = field(default=None, init=False, repr=False, compare=False)
+
+    def planes_tensor(self):
+        """The planes as a float64 torch tensor (1, 5, H, W) for grid_sample, made once per frame."""
+        if self._planes_f64 is None:
+            import torch
+
+            self._planes_f64 = torch.from_numpy(self.planes.astype(np.float64))[None]
+        return self._planes_f64
 
     @property
     def height(self) -> int:
@@ -186,6 +195,22 @@ def sample_planes(frame: PreparedFrame, xs: np.ndarray, ys: np.ndarray) -> np.nd
     ys = np.asarray(ys, dtype=np.float64)
     h, w = frame.height, frame.width
     inside = (xs >= 0.0) & (xs <= w - 1) & (ys >= 0.0) & (ys <= h - 1)
+    if h >= 2 and w >= 2:
+        # the same bilinear weights by torch's grid_sample in float64: 2x (one rectangle) to 4x (a canvas) faster
+        # than the gathers below, which agree with it to float32 rounding (1.2e-7) and serve 1-pixel-wide frames;
+        # clamped coordinates = 'border' padding
+        import torch
+        import torch.nn.functional as F
+
+        grid = np.empty(xs.shape + (2,), np.float64)
+        np.multiply(xs, 2.0 / (w - 1), out=grid[..., 0])
+        np.multiply(ys, 2.0 / (h - 1), out=grid[..., 1])
+        grid -= 1.0
+        out = F.grid_sample(frame.planes_tensor(), torch.from_numpy(grid.reshape(1, -1, 1, 2)), mode='bilinear',
+                            padding_mode='border', align_corners=True)[0, :, :, 0].numpy()
+        out = out.astype(np.float32).reshape((_SAMPLED_PLANES,) + xs.shape)
+        out[_VALID] *= inside
+        return out
     xc = np.clip(xs, 0.0, w - 1)
     yc = np.clip(ys, 0.0, h - 1)
     x0 = np.minimum(np.floor(xc).astype(np.int64), max(w - 2, 0))
