@@ -226,7 +226,7 @@ class WindowScorer:
     def _inputs_all_channels(self, boxes, valid: np.ndarray) -> np.ndarray:
         """The 7-channel case in fewer passes: the per-channel constants (1 / std, the colour scale, and the
         colour modes' mask-based scaling, which is the same for every box of a window) are folded into the
-        first-layer weights (`_window_weights`), so the inputs here are only (value - mean) * valid * a, with a the
+        first-layer weights (`_channel_factors`), so the inputs here are only (value - mean) * valid * a, with a the
         per-box scaling of the depth and normal modes, and (colour - mean') for Y U V. Same logits (tested)."""
         window = boxes.window
         n = boxes.depth.shape[0]
