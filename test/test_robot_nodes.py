@@ -84,8 +84,10 @@ class Graph:
         return future.result()
 
     def close(self):
-        self.executor.shutdown(timeout_sec=5.0)
-        self.thread.join(timeout=5.0)
+        # let a running callback (a grasp takes seconds) finish before the nodes go: with 5 s the spin thread
+        # sometimes still ran and touched a destroyed guard condition (a thread-exception warning in CI)
+        self.executor.shutdown(timeout_sec=30.0)
+        self.thread.join(timeout=30.0)
         for node in (self.fake, self.executor_node, self.client_node):
             node.destroy_node()
         rclpy.try_shutdown(context=self.context)
