@@ -124,10 +124,7 @@ def _detection(model_dir, data, numbers, profile: str, progress: bool, oracle: b
 
 
 def run(args) -> int:
-    import json
     from pathlib import Path
-
-    import numpy as np
 
     from deepgrasp_ros.core import recognition_eval as rec
     from deepgrasp_ros.core.training import VARIANTS, TrainConfig, accuracy
@@ -200,37 +197,40 @@ def run(args) -> int:
                              classifier_epochs=min(5, args.epochs - 1), iterations_per_epoch=args.epoch_iters,
                              seed=args.seed,
                              select_epoch_on_validation=not args.no_select_epoch and args.val_rectangles > 0)
-        def save_partial(partial):
-            # long runs: keep what is done so far (the final write below replaces it)
-            if args.json:
-                snapshot = dict(result, cv=partial, partial=True, markdown=rec.markdown_tables(partial))
-                Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-                Path(args.json).write_text(json.dumps(snapshot, indent=2, default=_json_default) + '\n',
-                                           encoding='utf-8')
-
-        if args.detection:
-            return _detection_cv(args, rects, names, config, result, progress)
-        cv = rec.cross_validate(rects, names, config, args.split, args.cv, args.seed, args.folds,
-                                args.val_rectangles, progress, on_fold=save_partial)
-        result['cv'] = cv
-        result['variants'] = {k: {'recognition_accuracy': v['recognition_accuracy'], 'std': v['std'],
-                                  'folds_run': len(v['folds']),
-                                  'mean_modes_used_pretrained': v['mean_modes_used_pretrained'],
-                                  'mean_modes_used_final': v['mean_modes_used_final']}
-                              for k, v in cv['variants'].items()}
-        main_variant = 'full' if 'full' in cv['variants'] else names[0]
-        result['recognition_accuracy'] = cv['variants'][main_variant]['recognition_accuracy']
-        result['detection'] = {'rectangle_metric': None, 'point_metric': None,
-                               'note': 'recognition CV; add --detection for the detection CV (Table III)'}
-        markdown = rec.markdown_tables(cv)
-        print(markdown)
+        run_cv = _detection_cv if args.detection else _recognition_cv
+        markdown = run_cv(args, rects, names, config, result, progress)
     result['markdown'] = markdown
     if args.markdown:
         Path(args.markdown).write_text(markdown, encoding='utf-8')
     if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(result, indent=2, default=_json_default) + '\n', encoding='utf-8')
+        _write_json(args.json, result)
     return 0
+
+
+def _recognition_cv(args, rects, names, config, result: dict, progress: bool) -> str:
+    """`--cv K`: recognition CV per variant (Tables I and II) into `result`; returns its Markdown."""
+    from deepgrasp_ros.core import recognition_eval as rec
+
+    def save_partial(partial):
+        # long runs: keep what is done so far (run's final write replaces it)
+        if args.json:
+            _write_json(args.json, dict(result, cv=partial, partial=True, markdown=rec.markdown_tables(partial)))
+
+    cv = rec.cross_validate(rects, names, config, args.split, args.cv, args.seed, args.folds,
+                            args.val_rectangles, progress, on_fold=save_partial)
+    result['cv'] = cv
+    result['variants'] = {k: {'recognition_accuracy': v['recognition_accuracy'], 'std': v['std'],
+                              'folds_run': len(v['folds']),
+                              'mean_modes_used_pretrained': v['mean_modes_used_pretrained'],
+                              'mean_modes_used_final': v['mean_modes_used_final']}
+                          for k, v in cv['variants'].items()}
+    main_variant = 'full' if 'full' in cv['variants'] else names[0]
+    result['recognition_accuracy'] = cv['variants'][main_variant]['recognition_accuracy']
+    result['detection'] = {'rectangle_metric': None, 'point_metric': None,
+                           'note': 'recognition CV; add --detection for the detection CV (Table III)'}
+    markdown = rec.markdown_tables(cv)
+    print(markdown)
+    return markdown
 
 
 def _write_json(path, result: dict) -> None:
@@ -240,10 +240,9 @@ def _write_json(path, result: dict) -> None:
     Path(path).write_text(json.dumps(result, indent=2, default=_json_default) + '\n', encoding='utf-8')
 
 
-def _detection_cv(args, rects, variants, config, result: dict, progress: bool) -> int:
-    """`--cv K --detection`: core.detection_cv with the simulator's oracle judge where the data records scenes."""
-    from pathlib import Path
-
+def _detection_cv(args, rects, variants, config, result: dict, progress: bool) -> str:
+    """`--cv K --detection`: core.detection_cv (with the simulator's oracle judge where the data records scenes)
+    into `result`; returns its Markdown."""
     from deepgrasp_ros.core.candidates import load_profile
     from deepgrasp_ros.core.cornell import CornellDataset
     from deepgrasp_ros.core.detection_cv import cross_validate_detection, detection_cv_markdown
@@ -252,24 +251,22 @@ def _detection_cv(args, rects, variants, config, result: dict, progress: bool) -
     judge = _oracle_judge(CornellDataset(args.data), rects.images, not args.no_oracle)
     title = f'Detection (%), {args.split}-wise {args.cv}-fold CV: {len(rects.images)} images of {args.data}'
 
-    def save(partial, final=False):
+    def save_partial(partial):
         if args.json:
-            _write_json(args.json, dict(result, detection_cv=partial, partial=not final,
+            _write_json(args.json, dict(result, detection_cv=partial, partial=True,
                                         markdown=detection_cv_markdown(partial, title)))
     try:
         cv = cross_validate_detection(rects, args.data, variants, config, args.split, args.cv, args.seed, args.folds,
                                       args.val_rectangles, args.profile, judge, _check_gripper(args.profile, judge),
                                       checked=judge is not None, small_hidden=(args.small_hidden,) * 2,
-                                      large_hidden=(args.hidden,) * 2, progress=progress, on_fold=save)
+                                      large_hidden=(args.hidden,) * 2, progress=progress, on_fold=save_partial)
     finally:
         if judge is not None:
             judge.close()
+    result.update(detection_cv=cv, partial=False)
     markdown = detection_cv_markdown(cv, title)
     print(markdown)
-    save(cv, final=True)
-    if args.markdown:
-        Path(args.markdown).write_text(markdown, encoding='utf-8')
-    return 0
+    return markdown
 
 
 def _json_default(value):

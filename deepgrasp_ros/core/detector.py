@@ -188,13 +188,8 @@ class WindowScorer:
         full = np.float32(rh * rw)
         for k, channel in enumerate(self.channels):
             if channel == 0:    # depth: per-patch whitening over the valid pixels, std floor
-                d = boxes.depth.astype(np.float32) * valid
-                count = valid.sum(axis=(1, 2), dtype=np.float64)
-                mean = d.sum(axis=(1, 2), dtype=np.float64) / np.maximum(count, 1.0)
-                centred = (d - mean[:, None, None].astype(np.float32)) * valid
-                var = np.einsum('ijk,ijk->i', centred, centred, dtype=np.float64) / np.maximum(count - 1.0, 1.0)
-                std = np.maximum(np.sqrt(var), self.pre.depth_std_floor).astype(np.float32)
-                np.subtract(centred / std[:, None, None], self.means[k, r0:r0 + rh, c0:c0 + rw], out=x[:, k])
+                whitened, count = self._depth_whitened(boxes.depth, valid)
+                np.subtract(whitened, self.means[k, r0:r0 + rh, c0:c0 + rw], out=x[:, k])
                 x[:, k] *= valid
                 visible[:, k] = count
             elif channel in self.color_scale:   # Y, U, V: the padding mask only (all visible in the window)
@@ -392,6 +387,7 @@ class GraspDetector:
             raise InputError(f'top_t must be at least 1, got {self.top_t}')
         self.seed = int(seed)
         self.segmentation_params = dict(segmentation_params or {})
+        self._scorer: WindowScorer | None = None     # made on first use (`_window_scorer`)
         if model is None and base_mode(self.mode) != 'chance':
             raise InputError(f'detection mode {self.mode!r} needs a model; only mode "chance" runs without one')
 
@@ -400,7 +396,7 @@ class GraspDetector:
         """One WindowScorer per model, kept across frames, so that its per-window weights are cut out once."""
         if not WindowScorer.supports(self.model):
             return None
-        if getattr(self, '_scorer', None) is None or self._scorer.model is not self.model:
+        if self._scorer is None or self._scorer.model is not self.model:
             self._scorer = WindowScorer(self.model)
         return self._scorer
 
