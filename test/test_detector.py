@@ -109,6 +109,43 @@ def test_one_search_serves_every_mode(scene, model):
         np.testing.assert_allclose(result.scores, alone.scores, atol=1e-4)
 
 
+def test_results_do_not_depend_on_how_candidates_are_batched(scene, model, monkeypatch):
+    """Window batches flushed after every block or only at the end: the same ranked rectangles and scores, and
+    the cascade's top T re-scored as if the large network had seen them all (exhaustive order within the top T)."""
+    import deepgrasp_ros.core.detector as detector_module
+
+    color, depth, mask = scene
+    detector = GraspDetector(model, 'dataset', top_t=30)
+    runs = []
+    for rows in (1, 10 ** 9):
+        monkeypatch.setattr(detector_module, 'BATCH_ROWS', rows)
+        runs.append(detector.detect_modes(color, depth, ('cascade', 'single_small', 'exhaustive'), mask=mask,
+                                          top_k=30))
+    for mode in runs[0]:
+        np.testing.assert_allclose(runs[0][mode].rectangles, runs[1][mode].rectangles, atol=1e-9)
+        np.testing.assert_allclose(runs[0][mode].scores, runs[1][mode].scores, rtol=1e-5, atol=1e-5)
+    corners, features = all_candidates(scene, load_profile('dataset'))
+    inputs = network_inputs(model, features)
+    top = np.argsort(-model.small.logits(inputs), kind='stable')[:30]
+    second = model.large.logits(inputs[top])
+    np.testing.assert_allclose(runs[0]['cascade'].scores, np.sort(second)[::-1], rtol=1e-4, atol=2e-4)
+
+
+def test_top_pool_admits_exactly_the_rows_it_keeps():
+    """`entering` names the rows that `add` keeps, so the cascade can score just those with the large network."""
+    from deepgrasp_ros.core.detector import _TopPool
+
+    rng = np.random.default_rng(3)
+    pool = _TopPool(10)
+    for size in (4, 3, 50, 7, 200):
+        scores = rng.standard_normal(size).astype(np.float32)
+        enter = pool.entering(scores)
+        before = set(map(float, pool.scores))
+        pool.add(scores, np.zeros((size, 4, 2)))
+        kept_new = set(map(float, pool.scores)) - before
+        assert kept_new == set(map(float, scores[enter]))
+
+
 def test_fused_network_inputs_equal_the_preprocessor(scene, model):
     color, depth, _ = scene
     rng = np.random.default_rng(4)

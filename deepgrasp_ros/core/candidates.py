@@ -285,13 +285,16 @@ def enumerate_boxes(canvas, profile: SearchProfile, image_shape: tuple[int, int]
     keep &= (p1x[None] + offsets[0].max(axis=0)[:, None, None] <= hi_x + tol)
     keep &= (p1y[None] + offsets[1].min(axis=0)[:, None, None] >= lo_y - tol)
     keep &= (p1y[None] + offsets[1].max(axis=0)[:, None, None] <= hi_y + tol)
+    s_index, ri, ci = np.nonzero(keep)       # size-major, so each size's boxes are one run
+    if len(s_index) == 0:
+        return []
+    corners = canvas.box_corners(rows[ri], cols[ci], hs[s_index], ws[s_index])   # one call for every size
+    starts = np.flatnonzero(np.diff(s_index, prepend=-1))
+    ends = np.append(starts[1:], len(s_index))
     out = []
-    for s_index, (h, w) in enumerate(sizes):
-        ri, ci = np.nonzero(keep[s_index])
-        if len(ri) == 0:
-            continue
-        rr, cc = rows[ri], cols[ci]
-        out.append(CandidateBoxes(h, w, rr, cc, canvas.box_corners(rr, cc, h, w), cols))
+    for start, end in zip(starts, ends):
+        h, w = sizes[s_index[start]]
+        out.append(CandidateBoxes(h, w, rows[ri[start:end]], cols[ci[start:end]], corners[start:end], cols))
     # each width's column pass only for the columns its boxes use (every height of that width shares it)
     for width in {b.width for b in out}:
         same = [b for b in out if b.width == width]

@@ -15,8 +15,9 @@ networks' order, unchecked (each check costs a grasp pose, ~5 ms). Search profil
 ``grasp_check: true`` (the robot profiles) make `detect` use the checked variant of the detector's mode.
 
 Scores are the networks' positive-class logits (the original ranked by the raw positive logit too). Candidate
-features come from the fast path (one rotated canvas per angle, `features.RotatedCanvas`), chunked per angle so that
-memory stays at one angle's candidates; only the top T rows of network inputs are kept for the second stage.
+features come from the fast path (one rotated canvas per angle, `features.RotatedCanvas`), resized box by box and
+scored in batches of boxes that share a content window (bounded memory, few large calls); only the top T candidates
+are kept for the second stage.
 """
 from __future__ import annotations
 
@@ -31,11 +32,13 @@ from deepgrasp_ros.core.grasp_check import GripperGeometry, check_summary, fit_s
 from deepgrasp_ros.core.rgbd import intrinsics_for_image
 from deepgrasp_ros.errors import InputError
 
-CHUNK = 1024  # rectangles per feature/network step (see _chunks)
+CHUNK = 1024  # rectangles per feature/network step of the generic path (see _chunks)
+BATCH_ROWS = 6144  # content rows (boxes x rows of their window) per whitening/network call of the window path
 MODES = ('cascade', 'exhaustive', 'single_small', 'single_large', 'chance')
 MODE_ALIASES = {'two_stage': 'cascade', 'two-stage': 'cascade', 'first_pass': 'single_small',
                 'second_pass': 'single_large'}
 CHECKED = '_checked'
+MODE_NETWORK = {'cascade': 'small', 'single_small': 'small', 'exhaustive': 'large', 'single_large': 'large'}
 
 
 @dataclass
@@ -140,6 +143,22 @@ def network_inputs(model, batch) -> np.ndarray:
     return out.reshape(n, -1)
 
 
+@dataclass
+class FactoredInputs:
+    """The 7-channel model's window inputs in the factored form of `WindowScorer._inputs_all_channels`."""
+
+    color: np.ndarray    # (N, 3 rh rw) raw Y U V (a strided view of the resized planes)
+    masked: np.ndarray   # (N, 4 rh rw) depth (d - mu) v a / s and normals N v a
+    valid: np.ndarray    # (N, rh rw) the binarised depth mask v
+    scale: np.ndarray    # (N, 1) a, the depth and normal modes' mask-based scaling
+
+    def __len__(self) -> int:
+        return len(self.valid)
+
+    def __getitem__(self, index) -> 'FactoredInputs':
+        return FactoredInputs(self.color[index], self.masked[index], self.valid[index], self.scale[index])
+
+
 class WindowScorer:
     """The networks applied to boxes straight from the resized content window (`features.ResizedBoxes`).
 
@@ -174,10 +193,9 @@ class WindowScorer:
         return (type(pre) is Preprocessor and pre.fitted and type(getattr(model, 'small', None)) is GraspNetwork
                 and type(getattr(model, 'large', None)) is GraspNetwork)
 
-    def inputs(self, boxes) -> tuple[np.ndarray, tuple]:
-        """(X (N, R * rh * rw) float32, window): the network inputs at the content window only, for `logits`
-        (for the 7-channel model each channel is short of a constant factor that `logits` folds into the weights:
-        `_channel_factors`)."""
+    def inputs(self, boxes) -> tuple['np.ndarray | FactoredInputs', tuple]:
+        """(X, window): the network inputs at the content window only, for `logits`; X is (N, R * rh * rw) float32,
+        or for the 7-channel model `FactoredInputs` (see `_inputs_all_channels`). Either takes rows by index."""
         r0, c0, rh, rw = boxes.window
         n = boxes.depth.shape[0]
         valid = boxes.depth_valid()
@@ -218,27 +236,35 @@ class WindowScorer:
         centred /= std[:, None, None]
         return centred, count
 
-    def _inputs_all_channels(self, boxes, valid: np.ndarray) -> np.ndarray:
-        """The 7-channel case in fewer passes: the per-channel constants (1 / std, the colour scale, and the
-        colour modes' mask-based scaling, which is the same for every box of a window) are folded into the
-        first-layer weights (`_channel_factors`), so the inputs here are only (value - mean) * valid * a, with a the
-        per-box scaling of the depth and normal modes, and (colour - mean') for Y U V. Same logits (tested)."""
-        window = boxes.window
-        n = boxes.depth.shape[0]
-        means = self._window_means(window)
-        x = np.empty((n, 7) + window[2:], np.float32)
-        whitened, count = self._depth_whitened(boxes.depth, valid)
+    def _inputs_all_channels(self, boxes, valid: np.ndarray) -> 'FactoredInputs':
+        """The 7-channel case in factored form, so that no (value - mean) * mask * scale pass over all channels is
+        made: with v the binarised depth mask, a the per-box mask-based scaling of the depth and normal modes, mu
+        and s the per-box depth mean and floored std, the first layer's input product W . x is
+
+            C @ Wc  +  [(d - mu) v a / s | N v a] @ Wdn  -  a (v @ G)  -  m_col . Wc
+
+        with C the raw colour planes, N the normals, G the depth and normal means times their weights and the last
+        term a constant of the bias; 1 / std, the colour scale and the colour modes' scaling (the same for every box
+        of a window) are folded into the weights (`_channel_factors`). Same logits as the full features (tested)."""
+        n, rh, rw = boxes.depth.shape
+        count = valid.sum(axis=(1, 2), dtype=np.float64)
+        centred = boxes.depth * valid                     # float64: depth is in mm, hundreds, and is centred here
+        mean = centred.sum(axis=(1, 2)) / np.maximum(count, 1.0)
+        centred -= mean[:, None, None]
+        centred *= valid
+        var = np.einsum('ijk,ijk->i', centred, centred) / np.maximum(count - 1.0, 1.0)
+        std = np.maximum(np.sqrt(var), self.pre.depth_std_floor)
         if self.pre.mask_scaling:
             per_box = 1.0 / np.maximum(count / (self.patch * self.patch), self.pre.cap_fraction)
         else:
             per_box = np.ones(n)
-        weight = valid * per_box.astype(np.float32)[:, None, None]          # valid * a, (N, rh, rw)
-        np.subtract(whitened, means[0], out=x[:, 0])
-        x[:, 0] *= weight
-        np.subtract(boxes.rest[:, 0:3], means[1:4], out=x[:, 1:4])
-        np.subtract(boxes.rest[:, 4:7], means[4:7], out=x[:, 4:7])
-        x[:, 4:7] *= weight[:, None]
-        return x.reshape(n, -1)
+        masked = np.empty((n, 4, rh, rw), np.float32)
+        np.multiply(centred, (per_box / std)[:, None, None], out=masked[:, 0], casting='same_kind')
+        valid32 = valid.astype(np.float32)
+        np.multiply(boxes.rest[:, 4:7], (valid32 * per_box.astype(np.float32)[:, None, None])[:, None],
+                    out=masked[:, 1:4])
+        return FactoredInputs(boxes.rest[:, 0:3].reshape(n, -1), masked.reshape(n, -1), valid32.reshape(n, -1),
+                              per_box.astype(np.float32)[:, None])
 
     def _window_means(self, window: tuple) -> np.ndarray:
         """Per-feature means of one content window in the units of `_inputs_all_channels` (colour means divided
@@ -269,21 +295,37 @@ class WindowScorer:
         that torch's thread setting governs them rather than numpy's BLAS threads, which spin on a busy CPU)."""
         import torch
 
-        key = (net_name, window)
+        factored = isinstance(x, FactoredInputs)
+        key = (net_name, window, factored)
         weights = self._weights.get(key)
         if weights is None:
             net = getattr(self.model, net_name)
             r0, c0, rh, rw = window
             k1 = net.w1.shape[1]
             w1 = net.w1.reshape(self.r, self.patch, self.patch, k1)[:, r0:r0 + rh, c0:c0 + rw]
-            w1 = (w1 * self._channel_factors(window)[:, None, None, None]).reshape(-1, k1)
+            w1 = w1 * self._channel_factors(window)[:, None, None, None]
+            b1 = np.asarray(net.b1, dtype=np.float64)
+            if factored:   # the split weights of `_inputs_all_channels` (float64 until here)
+                w1 = w1.reshape(7, rh * rw, k1)
+                means = self._window_means(window).reshape(7, rh * rw).astype(np.float64)
+                masked_channels = [0, 4, 5, 6]
+                first = (w1[1:4].reshape(-1, k1), w1[masked_channels].reshape(-1, k1),
+                         np.einsum('cp,cpk->pk', means[masked_channels], w1[masked_channels]))
+                b1 = b1 - np.einsum('cp,cpk->k', means[1:4], w1[1:4])
+            else:
+                first = (w1.reshape(-1, k1),)
             weights = tuple(torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32))
-                            for a in (w1, net.b1, net.w2, net.b2, net.w3, np.asarray(net.b3).reshape(1)))
+                            for a in first + (b1, net.w2, net.b2, net.w3, np.asarray(net.b3).reshape(1)))
             self._weights[key] = weights
-        w1, b1, w2, b2, w3, b3 = weights
         with torch.no_grad():
-            h1 = torch.sigmoid(torch.from_numpy(x) @ w1 + b1)
-            h2 = torch.sigmoid(h1 @ w2 + b2)
+            if factored:
+                wc, wm, g, b1, w2, b2, w3, b3 = weights
+                pre = (torch.from_numpy(x.color) @ wc + torch.from_numpy(x.masked) @ wm
+                       - torch.from_numpy(x.scale) * (torch.from_numpy(x.valid) @ g) + b1)
+            else:
+                w1, b1, w2, b2, w3, b3 = weights
+                pre = torch.from_numpy(x) @ w1 + b1
+            h2 = torch.sigmoid(torch.sigmoid(pre) @ w2 + b2)
             return (h2 @ w3 + b3).numpy()
 
 
@@ -307,6 +349,14 @@ def _chunks(boxes, size: int):
                 chunk, count = [], 0
     if chunk:
         yield chunk
+
+
+def _heat_add(heat: dict, angle_index: np.ndarray, corners: np.ndarray, scores: np.ndarray) -> None:
+    """Append scored candidates to the per-angle heatmap: their angle, plate midpoints and first-pass score."""
+    heat['angle_index'].append(angle_index)
+    heat['left'].append(0.5 * (corners[:, 0] + corners[:, 3]))
+    heat['right'].append(0.5 * (corners[:, 1] + corners[:, 2]))
+    heat['score'].append(scores)
 
 
 class _TopPool:
@@ -347,6 +397,14 @@ class _TopPool:
                 self.inputs = self.inputs[keep]
             if self.extra is not None:
                 self.extra = self.extra[keep]
+
+    def entering(self, scores: np.ndarray) -> np.ndarray:
+        """Indices of the rows of `scores` that `add` would keep now (a superset when scores tie)."""
+        if len(self.scores) + len(scores) <= self.size:
+            return np.arange(len(scores))
+        combined = np.concatenate([self.scores, scores])
+        kth = np.partition(combined, len(combined) - self.size)[len(combined) - self.size]
+        return np.flatnonzero(scores >= kth)
 
     def ranked(self) -> np.ndarray:
         """Indices best first (stable: ties keep the search order, like the original's strict '>')."""
@@ -486,38 +544,74 @@ class GraspDetector:
         heat = {'angle_index': [], 'left': [], 'right': [], 'score': []} if heatmap else None
         scorer = self._window_scorer() if need_features else None
         nets = [net for net, needed in (('small', need_small), ('large', need_large_all)) if needed]
+        keep_inputs = need_features and scorer is None and not need_large_all
+
+        def consume(scores: dict, corners: np.ndarray, angle_index: np.ndarray, inputs=None) -> None:
+            """Hand one batch of network-scored candidates to every network mode's pool (and the heatmap)."""
+            for m, pool in pools.items():
+                if m != 'chance':
+                    pool.add(scores[MODE_NETWORK[m]], corners, inputs if m == 'cascade' and keep_inputs else None,
+                             extra=scores.get('large') if m == 'cascade' else None)
+            if heat is not None:
+                _heat_add(heat, angle_index, corners, scores.get('small', scores.get('large')))
+
+        # window scoring: boxes whose content fills the same window of the field (e.g. 10x20, 20x40, 30x60, at any
+        # angle) wait in one batch until it holds about BATCH_ROWS content rows, so that whitening and the networks
+        # run on a few hundred boxes per call instead of the ~20 of one size at one angle
+        pending: dict = {}       # window -> [(ResizedBoxes, corners, angle index)]
+        pending_boxes: dict = {}
+
+        def flush(window) -> None:
+            members = pending.pop(window)
+            pending_boxes.pop(window)
+            t1 = time.perf_counter()
+            merged = members[0][0] if len(members) == 1 else ResizedBoxes(
+                np.concatenate([r.depth for r, _, _ in members]), np.concatenate([r.rest for r, _, _ in members]))
+            x, field_window = scorer.inputs(merged)
+            timing['whitening'] += (time.perf_counter() - t1) * 1e3
+            scores = {}
+            for net in nets:
+                t2 = time.perf_counter()
+                scores[net] = scorer.logits(net, x, field_window)
+                timing[net] += (time.perf_counter() - t2) * 1e3
+            if 'cascade' in pools and 'large' not in scores:
+                # the second stage right away for the rows that enter the top T (their inputs are at hand): some
+                # are pushed out later, but that costs less than rebuilding the top T's features at the end
+                t2 = time.perf_counter()
+                enter = pools['cascade'].entering(scores['small'])
+                large = np.full(len(x), np.nan, np.float32)
+                if len(enter):
+                    large[enter] = scorer.logits('large', x[enter], field_window)
+                scores['large'] = large
+                timing['large'] += (time.perf_counter() - t2) * 1e3
+            corners = np.concatenate([c for _, c, _ in members])
+            consume(scores, corners, np.concatenate([np.full(len(c), a) for _, c, a in members]))
+
         for angle in iterate_candidates(frame, region, profile):
-            for chunk in _chunks(angle.boxes, CHUNK):
-                corners = np.concatenate([b.corners for b in chunk])
-                total += len(corners)
-                scores = {}
-                inputs = None
-                if scorer is not None:
-                    # boxes whose content fills the same window of the field (e.g. 10x20, 20x40, 30x60) are
-                    # whitened and scored together: fewer, larger numpy and torch calls
+            count = angle.count
+            total += count
+            if count == 0:
+                continue
+            if 'chance' in pools:   # one draw per angle in search order (what per-chunk draws concatenate to)
+                corners = np.concatenate([b.corners for b in angle.boxes])
+                chance = rng.random(count).astype(np.float32)
+                pools['chance'].add(chance, corners)
+                if heat is not None and not nets:
+                    _heat_add(heat, np.full(count, angle.angle_index), corners, chance)
+            if scorer is not None:
+                for block in angle.boxes:
                     t0 = time.perf_counter()
-                    groups: dict = {}
-                    for index, block in enumerate(chunk):
-                        resized = ResizedBoxes(*angle.canvas.box_resized(block.rows, block.cols, block.height,
-                                                                        block.width, block.column_grid))
-                        groups.setdefault(resized.window, []).append((index, resized))
+                    resized = ResizedBoxes(*angle.canvas.box_resized(block.rows, block.cols, block.height,
+                                                                    block.width, block.column_grid))
                     timing['features'] += (time.perf_counter() - t0) * 1e3
-                    parts = {net: [None] * len(chunk) for net in nets}
-                    for members in groups.values():
-                        t1 = time.perf_counter()
-                        merged = ResizedBoxes(np.concatenate([r.depth for _, r in members]),
-                                              np.concatenate([r.rest for _, r in members]))
-                        x, window = scorer.inputs(merged)
-                        timing['whitening'] += (time.perf_counter() - t1) * 1e3
-                        bounds = np.cumsum([0] + [len(r.depth) for _, r in members])
-                        for net in nets:
-                            t2 = time.perf_counter()
-                            logits = scorer.logits(net, x, window)
-                            timing[net] += (time.perf_counter() - t2) * 1e3
-                            for k, (index, _) in enumerate(members):
-                                parts[net][index] = logits[bounds[k]:bounds[k + 1]]
-                    scores = {net: np.concatenate(parts[net]) for net in nets}
-                elif need_features:
+                    window = resized.window
+                    pending.setdefault(window, []).append((resized, block.corners, angle.angle_index))
+                    pending_boxes[window] = pending_boxes.get(window, 0) + len(block)
+                    if pending_boxes[window] * window[2] >= BATCH_ROWS:
+                        flush(window)
+            elif need_features:
+                for chunk in _chunks(angle.boxes, CHUNK):
+                    corners = np.concatenate([b.corners for b in chunk])
                     t0 = time.perf_counter()
                     batch = FeatureBatch.concatenate([b.features(angle.canvas) for b in chunk])
                     t1 = time.perf_counter()
@@ -525,24 +619,14 @@ class GraspDetector:
                     del batch
                     timing['features'] += (t1 - t0) * 1e3
                     timing['whitening'] += (time.perf_counter() - t1) * 1e3
+                    scores = {}
                     for net in nets:
                         t0 = time.perf_counter()
                         scores[net] = getattr(self.model, net).logits(inputs)
                         timing[net] += (time.perf_counter() - t0) * 1e3
-                if 'chance' in modes:
-                    scores['chance'] = rng.random(len(corners)).astype(np.float32)
-                keep_inputs = need_features and scorer is None and not need_large_all
-                for m, pool in pools.items():
-                    net = {'cascade': 'small', 'single_small': 'small', 'exhaustive': 'large',
-                           'single_large': 'large', 'chance': 'chance'}[m]
-                    pool.add(scores[net], corners, inputs if m == 'cascade' and keep_inputs else None,
-                             extra=scores.get('large') if m == 'cascade' and need_large_all else None)
-                if heat is not None:
-                    first = scores.get('small', scores.get('large', scores.get('chance')))
-                    heat['angle_index'].append(np.full(len(corners), angle.angle_index))
-                    heat['left'].append(0.5 * (corners[:, 0] + corners[:, 3]))
-                    heat['right'].append(0.5 * (corners[:, 1] + corners[:, 2]))
-                    heat['score'].append(first)
+                    consume(scores, corners, np.full(len(corners), angle.angle_index), inputs)
+        for window in list(pending):
+            flush(window)
         if total == 0:
             narrow = (f', or is nowhere wider than the {profile.min_object_width_px} px the gripper closes to'
                       if profile.min_object_width_px > 0 else '')

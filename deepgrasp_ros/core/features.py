@@ -444,10 +444,13 @@ class RotatedCanvas:
         for name, image in (extra_planes or {}).items():
             self.extra[name] = _sample_image_bilinear(np.asarray(image, dtype=np.float32), xs, ys)
 
-    def box_corners(self, rows: np.ndarray, cols: np.ndarray, h: int, w: int) -> np.ndarray:
-        """Image corners (N, 4, 2) [p1, p2, p3, p4] of boxes at canvas (rows, cols) of size h x w."""
+    def box_corners(self, rows: np.ndarray, cols: np.ndarray, h, w) -> np.ndarray:
+        """Image corners (N, 4, 2) [p1, p2, p3, p4] of boxes at canvas (rows, cols) of size h x w (scalars, or one
+        size per box)."""
         rows = np.asarray(rows, dtype=np.float64)
         cols = np.asarray(cols, dtype=np.float64)
+        h = np.asarray(h, dtype=np.float64).reshape(-1, 1)
+        w = np.asarray(w, dtype=np.float64).reshape(-1, 1)
         p1 = self.origin + (cols - 0.5)[:, None] * self.u + (rows - 0.5)[:, None] * self.v
         p2 = p1 + w * self.u
         p3 = p2 + h * self.v
@@ -528,6 +531,10 @@ def _windows(array: np.ndarray, size: int, axis: int) -> np.ndarray:
         raise InputError(f'window of {size} does not fit an axis of length {array.shape[axis]}')
     shape = array.shape[:axis] + (array.shape[axis] - size + 1,) + array.shape[axis + 1:] + (size,)
     strides = array.strides + (array.strides[axis],)
+    if array.flags.c_contiguous:   # a third of as_strided's cost (no __array_interface__ round trip)
+        view = np.ndarray(shape, array.dtype, buffer=array, strides=strides)
+        view.flags.writeable = False
+        return view
     return np.lib.stride_tricks.as_strided(array, shape, strides, writeable=False)
 
 
