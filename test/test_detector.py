@@ -119,6 +119,7 @@ def test_results_do_not_depend_on_how_candidates_are_batched(scene, model, monke
     runs = []
     for rows in (1, 10 ** 9):
         monkeypatch.setattr(detector_module, 'BATCH_ROWS', rows)
+        monkeypatch.setattr(detector_module, 'PENDING_ROWS', rows)
         runs.append(detector.detect_modes(color, depth, ('cascade', 'single_small', 'exhaustive'), mask=mask,
                                           top_k=30))
     for mode in runs[0]:

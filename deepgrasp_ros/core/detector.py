@@ -15,7 +15,7 @@ networks' order, unchecked (each check costs a grasp pose, ~5 ms). Search profil
 ``grasp_check: true`` (the robot profiles) make `detect` use the checked variant of the detector's mode.
 
 Scores are the networks' positive-class logits (the original ranked by the raw positive logit too). Candidate
-features come from the fast path (one rotated canvas per angle, `features.RotatedCanvas`), resized box by box and
+features come from the fast path (one rotated canvas per angle, `features.RotatedCanvas`), resized per box size and
 scored in batches of boxes that share a content window (bounded memory, few large calls); only the top T candidates
 are kept for the second stage.
 """
@@ -34,6 +34,7 @@ from deepgrasp_ros.errors import InputError
 
 CHUNK = 1024  # rectangles per feature/network step of the generic path (see _chunks)
 BATCH_ROWS = 6144  # content rows (boxes x rows of their window) per whitening/network call of the window path
+PENDING_ROWS = 4 * BATCH_ROWS  # at most this many rows (about 20 MB of resized boxes) wait in all batches together
 MODES = ('cascade', 'exhaustive', 'single_small', 'single_large', 'chance')
 MODE_ALIASES = {'two_stage': 'cascade', 'two-stage': 'cascade', 'first_pass': 'single_small',
                 'second_pass': 'single_large'}
@@ -609,6 +610,8 @@ class GraspDetector:
                     pending_boxes[window] = pending_boxes.get(window, 0) + len(block)
                     if pending_boxes[window] * window[2] >= BATCH_ROWS:
                         flush(window)
+                    elif sum(n * w[2] for w, n in pending_boxes.items()) > PENDING_ROWS:   # bound the memory
+                        flush(max(pending_boxes, key=lambda w: pending_boxes[w] * w[2]))
             elif need_features:
                 for chunk in _chunks(angle.boxes, CHUNK):
                     corners = np.concatenate([b.corners for b in chunk])
