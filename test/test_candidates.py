@@ -180,3 +180,19 @@ def test_canvas_box_is_the_rectangle_it_reports():
     np.testing.assert_allclose(canvas.box_features(rows, cols, 20, 40).values,
                                extract_features(frame, corners).values, atol=1e-5)
     assert patches.shape == (2, 8, 20, 40)
+
+
+def test_boxes_outside_the_shared_column_pass_are_refused():
+    """The column pass shared by a width covers only its boxes' columns and rows: a box outside them is an error,
+    not a silently wrong patch."""
+    color, depth, _ = bar_scene()
+    canvas = RotatedCanvas(prepare_frame(color, depth), math.radians(30.0), (40, 30, 160, 130))
+    rows, cols = np.array([5, 21]), np.array([7, 30])
+    with pytest.raises(InputError, match='row range'):
+        canvas.box_resized(rows, cols, 20, 40, column_grid=cols, row_range=(5, 30))
+    with pytest.raises(InputError, match='column grid'):
+        canvas.box_resized(rows, cols, 20, 40, column_grid=np.array([7, 31]), row_range=(0, 60))
+    inside = canvas.box_resized(rows, cols, 20, 40, column_grid=cols, row_range=(5, 41))
+    whole = canvas.box_resized(rows, cols, 20, 40)
+    np.testing.assert_allclose(inside[0], whole[0], atol=1e-9)
+    np.testing.assert_allclose(inside[1], whole[1], rtol=1e-6, atol=1e-5)   # float32 planes, colour 0..255

@@ -202,18 +202,23 @@ class CandidateBoxes:
     cols: np.ndarray
     corners: np.ndarray  # (N, 4, 2) in the rectangles.py order
     column_grid: np.ndarray  # the scan grid's column starts for this width (shared column pass of the canvas)
+    row_range: tuple[int, int] | None = None  # canvas rows (first, end) that this width's boxes cover (same)
 
     def __len__(self) -> int:
         return int(len(self.rows))
 
     def subset(self, index) -> 'CandidateBoxes':
-        """The boxes at `index` (a slice or index array), same size and column grid."""
+        """The boxes at `index` (a slice or index array), same size, column grid and row range."""
         return CandidateBoxes(self.height, self.width, self.rows[index], self.cols[index], self.corners[index],
-                              self.column_grid)
+                              self.column_grid, self.row_range)
+
+    def resized(self, canvas):
+        """The boxes resized into the receptive field from their canvas (`RotatedCanvas.box_resized`)."""
+        return canvas.box_resized(self.rows, self.cols, self.height, self.width, self.column_grid, self.row_range)
 
     def features(self, canvas):
         """The boxes' FeatureBatch from their canvas (the fast path)."""
-        return canvas.box_features(self.rows, self.cols, self.height, self.width, column_grid=self.column_grid)
+        return canvas.box_features(self.rows, self.cols, self.height, self.width, self.column_grid, self.row_range)
 
 
 def _object_span(core: np.ndarray, hs: np.ndarray, ws: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
@@ -295,12 +300,14 @@ def enumerate_boxes(canvas, profile: SearchProfile, image_shape: tuple[int, int]
     for start, end in zip(starts, ends):
         h, w = sizes[s_index[start]]
         out.append(CandidateBoxes(h, w, rows[ri[start:end]], cols[ci[start:end]], corners[start:end], cols))
-    # each width's column pass only for the columns its boxes use (every height of that width shares it)
+    # each width's column pass only for the columns and rows its boxes use (every height of that width shares it)
     for width in {b.width for b in out}:
         same = [b for b in out if b.width == width]
         used = np.unique(np.concatenate([b.cols for b in same]))
+        row_range = (int(min(b.rows.min() for b in same)), int(max(b.rows.max() + b.height for b in same)))
         for b in same:
             b.column_grid = used
+            b.row_range = row_range
     return out
 
 

@@ -248,19 +248,13 @@ class WindowScorer:
         term a constant of the bias; 1 / std, the colour scale and the colour modes' scaling (the same for every box
         of a window) are folded into the weights (`_channel_factors`). Same logits as the full features (tested)."""
         n, rh, rw = boxes.depth.shape
-        count = valid.sum(axis=(1, 2), dtype=np.float64)
-        centred = boxes.depth * valid                     # float64: depth is in mm, hundreds, and is centred here
-        mean = centred.sum(axis=(1, 2)) / np.maximum(count, 1.0)
-        centred -= mean[:, None, None]
-        centred *= valid
-        var = np.einsum('ijk,ijk->i', centred, centred) / np.maximum(count - 1.0, 1.0)
-        std = np.maximum(np.sqrt(var), self.pre.depth_std_floor)
+        centred, count = self._depth_whitened(boxes.depth, valid)     # (d - mu) v / s
         if self.pre.mask_scaling:
             per_box = 1.0 / np.maximum(count / (self.patch * self.patch), self.pre.cap_fraction)
         else:
             per_box = np.ones(n)
         masked = np.empty((n, 4, rh, rw), np.float32)
-        np.multiply(centred, (per_box / std)[:, None, None], out=masked[:, 0], casting='same_kind')
+        np.multiply(centred, per_box.astype(np.float32)[:, None, None], out=masked[:, 0])
         valid32 = valid.astype(np.float32)
         np.multiply(boxes.rest[:, 4:7], (valid32 * per_box.astype(np.float32)[:, None, None])[:, None],
                     out=masked[:, 1:4])
@@ -602,8 +596,7 @@ class GraspDetector:
             if scorer is not None:
                 for block in angle.boxes:
                     t0 = time.perf_counter()
-                    resized = ResizedBoxes(*angle.canvas.box_resized(block.rows, block.cols, block.height,
-                                                                    block.width, block.column_grid))
+                    resized = ResizedBoxes(*block.resized(angle.canvas))
                     timing['features'] += (time.perf_counter() - t0) * 1e3
                     window = resized.window
                     pending.setdefault(window, []).append((resized, block.corners, angle.angle_index))

@@ -129,18 +129,21 @@ class PreparedFrame:
 def _remove_outliers(depth: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The original's 4-sigma outlier removal, twice, over the whole image (with the OUTLIER_MIN_DEVIATION_MM floor);
     returns zero-mean depth and the new valid mask."""
-    depth = depth.astype(np.float64)
+    import cv2
+
+    depth = np.ascontiguousarray(depth, dtype=np.float64)
     valid = valid.copy()
     for _ in range(OUTLIER_PASSES):
-        values = depth[valid]
-        if values.size < 2:
+        count = int(np.count_nonzero(valid))
+        if count < 2:
             break
-        centred = depth - values.mean()
-        std = centred[valid].std(ddof=1)
-        valid &= np.abs(centred) <= max(OUTLIER_STD_CUTOFF * std, OUTLIER_MIN_DEVIATION_MM)
-        depth = centred
+        # masked mean and std in one OpenCV pass (double precision; 2.5x faster than gathering the valid pixels)
+        mean, std = (float(v[0, 0]) for v in cv2.meanStdDev(depth, mask=valid.view(np.uint8)))
+        std *= math.sqrt(count / (count - 1.0))     # OpenCV's std is the population one; the original's is n - 1
+        depth = depth - mean
+        valid &= np.abs(depth) <= max(OUTLIER_STD_CUTOFF * std, OUTLIER_MIN_DEVIATION_MM)
     if valid.any():
-        depth = depth - depth[valid].mean()
+        depth = depth - float(cv2.mean(depth, mask=valid.view(np.uint8))[0])
     return depth, valid
 
 
@@ -462,17 +465,19 @@ class RotatedCanvas:
         windows = _windows(_windows(self.planes, h, 1), w, 2)   # (8, Hc - h + 1, Wc - w + 1, h, w)
         return np.ascontiguousarray(np.moveaxis(windows[:, rows, cols], 0, 1))
 
-    def _column_pass(self, col_starts: np.ndarray, w: int, rw: int):
-        """Column-resized windows of width w at the given column starts: depth (n, Hc, rw), rest (n, 7, Hc, rw)."""
-        key = (w, rw, col_starts.tobytes())
+    def _column_pass(self, col_starts: np.ndarray, w: int, rw: int, row_range: tuple[int, int]):
+        """Column-resized windows of width w at the given column starts, canvas rows row_range[0]..row_range[1] - 1:
+        depth (n, rows, rw), rest (n, 7, rows, rw)."""
+        key = (w, rw, col_starts.tobytes(), row_range)
         cached = self._columns.get(key)
         if cached is None:
-            windows = _windows(self.planes, w, 2)[:, :, col_starts]  # (8, Hc, n, w)
-            cached = _resize_columns(np.ascontiguousarray(np.moveaxis(windows, 2, 0)), rw)
+            planes = self.planes[:, row_range[0]:row_range[1]]
+            windows = np.moveaxis(_windows(planes, w, 2), 2, 0)[col_starts]  # (n, 8, rows, w)
+            cached = _resize_columns(windows, rw)
             self._columns[key] = cached
         return cached
 
-    def box_features(self, rows, cols, h: int, w: int, column_grid=None) -> FeatureBatch:
+    def box_features(self, rows, cols, h: int, w: int, column_grid=None, row_range=None) -> FeatureBatch:
         """Features of boxes of one size; equal to extract_features(frame, box_corners(...)) to 1e-5.
 
         The column pass (resizing along the closing direction) is computed once per width on the canvas for all
@@ -482,11 +487,13 @@ class RotatedCanvas:
         """
         if len(rows) == 0:
             return FeatureBatch.empty()
-        return ResizedBoxes(*self.box_resized(rows, cols, h, w, column_grid)).features()
+        return ResizedBoxes(*self.box_resized(rows, cols, h, w, column_grid, row_range)).features()
 
-    def box_resized(self, rows, cols, h: int, w: int, column_grid=None) -> tuple[np.ndarray, np.ndarray]:
+    def box_resized(self, rows, cols, h: int, w: int, column_grid=None,
+                    row_range=None) -> tuple[np.ndarray, np.ndarray]:
         """The boxes resized into the receptive field, before padding: depth float64 (N, rh, rw) and Y, U, V,
-        valid, nx, ny, nz float32 (N, 7, rh, rw) (see `ResizedBoxes`)."""
+        valid, nx, ny, nz float32 (N, 7, rh, rw) (see `ResizedBoxes`). `column_grid` and `row_range` (first, end)
+        bound the shared column pass of this width: every box must lie inside them (default: these boxes')."""
         rows = np.asarray(rows, dtype=np.int64)
         cols = np.asarray(cols, dtype=np.int64)
         rh, rw = fitted_size(h, w)
@@ -494,7 +501,11 @@ class RotatedCanvas:
         index = np.searchsorted(grid, cols)
         if np.any(index >= len(grid)) or np.any(grid[np.minimum(index, len(grid) - 1)] != cols):
             raise InputError('box columns must all lie on the given column grid')
-        depth_c, rest_c = self._column_pass(grid, w, rw)
+        first, end = (0, self.height) if row_range is None else (int(row_range[0]), int(row_range[1]))
+        if len(rows) and (rows.min() < first or rows.max() + h > end):
+            raise InputError('box rows must all lie inside the given row range')
+        depth_c, rest_c = self._column_pass(grid, w, rw, (first, end))
+        rows = rows - first
         depth = _windows(depth_c, h, 1)[index, rows]          # (N, rw, h)
         rest = _windows(rest_c, h, 2)[index, :, rows]        # (N, 7, rw, h)
         return _resize_rows(np.swapaxes(depth, 1, 2), np.swapaxes(rest, 2, 3), rh)
