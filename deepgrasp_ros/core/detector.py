@@ -555,10 +555,11 @@ class GraspDetector:
         # run on a few hundred boxes per call instead of the ~20 of one size at one angle
         pending: dict = {}       # window -> [(ResizedBoxes, corners, angle index)]
         pending_boxes: dict = {}
+        pending_rows = [0]       # content rows waiting in all batches together
 
         def flush(window) -> None:
             members = pending.pop(window)
-            pending_boxes.pop(window)
+            pending_rows[0] -= pending_boxes.pop(window) * window[2]
             t1 = time.perf_counter()
             merged = members[0][0] if len(members) == 1 else ResizedBoxes(
                 np.concatenate([r.depth for r, _, _ in members]), np.concatenate([r.rest for r, _, _ in members]))
@@ -601,9 +602,10 @@ class GraspDetector:
                     window = resized.window
                     pending.setdefault(window, []).append((resized, block.corners, angle.angle_index))
                     pending_boxes[window] = pending_boxes.get(window, 0) + len(block)
+                    pending_rows[0] += len(block) * window[2]
                     if pending_boxes[window] * window[2] >= BATCH_ROWS:
                         flush(window)
-                    elif sum(n * w[2] for w, n in pending_boxes.items()) > PENDING_ROWS:   # bound the memory
+                    elif pending_rows[0] > PENDING_ROWS:   # bound the memory
                         flush(max(pending_boxes, key=lambda w: pending_boxes[w] * w[2]))
             elif need_features:
                 for chunk in _chunks(angle.boxes, CHUNK):
