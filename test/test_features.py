@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from deepgrasp_ros.core.features import (CHANNELS, PATCH, FeatureBatch, extract_features, fitted_size,
-                                         prepare_frame)
+                                         mirrored, prepare_frame)
 from deepgrasp_ros.core.rectangles import rectangle_corners
 from deepgrasp_ros.errors import InputError
 
@@ -166,6 +166,30 @@ def test_a_rectangle_and_its_180_degree_turn_mirror_each_other():
     a = extract_features(frame, rectangle_corners(150, 110, 0.4, 48, 24)[None]).values[0]
     b = extract_features(frame, rectangle_corners(150, 110, 0.4 + math.pi, 48, 24)[None]).values[0]
     np.testing.assert_allclose(a[1], b[1][::-1, ::-1], atol=1e-4)
+
+
+def test_mirrored_features_are_the_turned_rectangle_and_keep_the_padding():
+    """The training augmentation's 180-degree copy equals the features of the turned rectangle (all channels, the
+    normals' signs included) for odd paddings too, and a single flip is undone by flipping again."""
+    rng = np.random.default_rng(8)
+    yy, xx = np.mgrid[0:H, 0:W].astype(np.float64)
+    depth = 1.0 + 0.0004 * xx + 0.0002 * yy - 0.03 * np.exp(-((xx - 150) ** 2 + (yy - 110) ** 2) / 300.0)
+    depth[100:104, 140:146] = np.nan
+    frame = prepare_frame(rng.integers(0, 256, (H, W, 3), dtype=np.uint8), depth.astype(np.float32))
+    params = [(150, 110, 0.4, 50, 21), (140, 120, 1.3, 33, 30), (160, 100, 2.5, 61, 13)]
+    original = extract_features(frame, np.stack([rectangle_corners(*p) for p in params]))
+    turned = extract_features(frame, np.stack([rectangle_corners(x, y, a + math.pi, w, h) for x, y, a, w, h in params]))
+    flipped = mirrored(original, flip_rows=True, flip_cols=True)
+    assert np.array_equal(flipped.mask, turned.mask)
+    for channel in range(len(CHANNELS)):
+        np.testing.assert_allclose(flipped.values[:, channel], turned.values[:, channel], atol=2e-3 if channel == 0
+                                   else 2e-5, err_msg=CHANNELS[channel])
+    for rows, cols in ((True, False), (False, True)):
+        once = mirrored(original, rows, cols)
+        assert np.array_equal(once.mask[:, 1], original.mask[:, 1])   # the content window stays in place
+        assert not np.allclose(once.values, original.values)
+        twice = mirrored(once, rows, cols)
+        np.testing.assert_array_equal(twice.values, original.values)
 
 
 def test_bad_input_is_a_clear_error():

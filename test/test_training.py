@@ -5,7 +5,9 @@ import numpy as np
 import pytest
 
 from deepgrasp_ros.core.networks import GraspNetwork, TwoStageModel, load_model, save_model
-from deepgrasp_ros.core.training import VARIANTS, TrainConfig, accuracy, train_network, train_two_stage
+from deepgrasp_ros.core.features import FeatureBatch
+from deepgrasp_ros.core.training import (VARIANTS, TrainConfig, accuracy, augmented, train_network,
+                                        train_two_stage)
 from deepgrasp_ros.core.preprocessing import Preprocessor
 from deepgrasp_ros.errors import InputError
 
@@ -37,6 +39,22 @@ def test_tiny_two_stage_run_clearly_beats_chance():
     assert accuracy(model.score_small(test), yt) > 0.85
     assert accuracy(model.score_large(test), yt) > 0.85
     assert report['large']['seconds']['total'] > 0
+
+
+def test_mirror_augmentation_adds_label_preserving_copies():
+    """--augment: the mirrored copies keep their labels, the original rows come first, and training on them still
+    separates unseen data; an unknown augmentation is refused by name."""
+    train, y = separable(120, 4)
+    batch = FeatureBatch(train.values, train.mask)
+    more, labels = augmented(batch, y, 'mirrors')
+    assert len(more) == 480 and np.array_equal(labels, np.tile(y, 4))
+    np.testing.assert_array_equal(more.values[:120], batch.values)
+    assert augmented(batch, y, 'none')[0] is batch
+    test, yt = separable(160, 5)
+    model, _ = train_two_stage(batch, y.astype(float), TrainConfig(augment='rot180', **TINY), (8, 8), (16, 16))
+    assert accuracy(model.score_large(test), yt) > 0.85
+    with pytest.raises(InputError, match="unknown augmentation 'rotate'"):
+        TrainConfig(augment='rotate')
 
 
 @pytest.mark.parametrize('variant', sorted(VARIANTS))

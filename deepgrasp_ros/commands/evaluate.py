@@ -49,6 +49,10 @@ def register(subparsers) -> None:
     parser.add_argument('--no-select-epoch', action='store_true',
                         help='CV: keep the last epoch instead of choosing it on the validation set')
     parser.add_argument('--seed', type=int, default=0, help='seed for folds, validation split, initialisation')
+    parser.add_argument('--augment', choices=('none', 'rot180', 'mirrors'), default='none',
+                        help='add mirrored copies of the training rectangles (a deviation from the paper): rot180 = '
+                             'each rectangle turned by 180 degrees (the same grasp), mirrors = also the two '
+                             'mirror-image scenes (4x the data); default none, as the paper')
     parser.add_argument('--profile', default='dataset', help='detection search profile (config/detector.yaml)')
     parser.add_argument('--no-detection', action='store_true', help='model mode: recognition only')
     parser.add_argument('--detection', action='store_true',
@@ -196,7 +200,8 @@ def run(args) -> int:
         config = TrainConfig(hidden=(args.hidden, args.hidden), sae_iterations=args.sae_iters, epochs=args.epochs,
                              classifier_epochs=min(5, args.epochs - 1), iterations_per_epoch=args.epoch_iters,
                              seed=args.seed,
-                             select_epoch_on_validation=not args.no_select_epoch and args.val_rectangles > 0)
+                             select_epoch_on_validation=not args.no_select_epoch and args.val_rectangles > 0,
+                             augment=args.augment)
         run_cv = _detection_cv if args.detection else _recognition_cv
         markdown = run_cv(args, rects, names, config, result, progress)
     result['markdown'] = markdown

@@ -35,6 +35,10 @@ def register(subparsers) -> None:
     parser.add_argument('--epochs', type=int, default=15, help='fine-tuning epochs (15; the first 5 classifier-only)')
     parser.add_argument('--epoch-iters', type=int, default=10, metavar='N', help='L-BFGS iterations per epoch (10)')
     parser.add_argument('--seed', type=int, default=0, help='seed for initialisation and the validation split (0)')
+    parser.add_argument('--augment', choices=('none', 'rot180', 'mirrors'), default='none',
+                        help='add mirrored copies of the training rectangles (a deviation from the paper): rot180 = '
+                             'each rectangle turned by 180 degrees (the same grasp), mirrors = also the two '
+                             'mirror-image scenes (4x the data); default none, as the paper')
     parser.add_argument('--val-split', choices=('object', 'image'), default='object',
                         help='hold out whole objects (default) or whole images for validation')
     parser.add_argument('--val-rectangles', type=int, default=300, metavar='N',
@@ -93,7 +97,7 @@ def run(args) -> int:
     config = TrainConfig(variant=args.variant, sae_iterations=args.sae_iters, epochs=args.epochs,
                          classifier_epochs=min(5, args.epochs - 1) if args.epochs > 1 else 0,
                          iterations_per_epoch=args.epoch_iters, seed=args.seed, precision=args.precision,
-                         select_epoch_on_validation=args.select_epoch)
+                         select_epoch_on_validation=args.select_epoch, augment=args.augment)
     recipe = {}
     if (data / 'dataset.json').is_file():
         try:

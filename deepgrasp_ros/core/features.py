@@ -325,6 +325,34 @@ def patches_to_features(patches: np.ndarray) -> FeatureBatch:
     return _assemble(depth, rest)
 
 
+def mirrored(batch: FeatureBatch, flip_rows: bool, flip_cols: bool) -> FeatureBatch:
+    """The same rectangles seen in a mirror: each patch's content flipped across the closing direction (rows, along
+    the plates) and/or the plate axis (columns, swapping the plates), inside its own content window so that the
+    padding stays where the search puts it, with the normal component along each flipped axis negated.
+
+    Both flips together are the rectangle turned by 180 degrees, the identical grasp; one flip is the grasp of the
+    mirror-image scene, which is a grasp exactly when the original is (gravity and contacts are mirror symmetric).
+    Training-set augmentation (`TrainConfig.augment`, a deviation from the paper) uses these.
+    """
+    values, mask = batch.values.copy(), batch.mask.copy()
+    if len(batch) == 0 or not (flip_rows or flip_cols):
+        return FeatureBatch(values, mask)
+    content = batch.mask[:, 1]        # the colour mask is True exactly on the content window
+    rows_in, cols_in = content.any(axis=2), content.any(axis=1)
+    windows = np.stack([rows_in.argmax(axis=1), rows_in.sum(axis=1), cols_in.argmax(axis=1), cols_in.sum(axis=1)], 1)
+    for r0, rh, c0, rw in np.unique(windows, axis=0):
+        index = np.flatnonzero(np.all(windows == (r0, rh, c0, rw), axis=1))
+        rows, cols = slice(r0, r0 + rh), slice(c0, c0 + rw)
+        axes = tuple(a for a, flip in ((2, flip_rows), (3, flip_cols)) if flip)
+        for array in (values, mask):
+            array[index, :, rows, cols] = np.flip(array[index][:, :, rows, cols], axis=axes)
+    if flip_cols:
+        values[:, CHANNELS.index('nx')] *= -1.0
+    if flip_rows:
+        values[:, CHANNELS.index('ny')] *= -1.0
+    return FeatureBatch(values, mask)
+
+
 # ----------------------------------------------------------------------------------------------------------------
 # reference path: any rectangles
 

@@ -265,7 +265,7 @@ def cross_validate(rects: RectangleSet, variants: Sequence[str], config, split: 
     says how many ran). on_fold(results) is called after every fold with the results so far (for saving partial
     results of long runs).
     """
-    from deepgrasp_ros.core.training import accuracy, make_preprocessor, train_network
+    from deepgrasp_ros.core.training import accuracy, augmented, make_preprocessor, train_network
     pool, validation = split_validation(rects, split, validation_rectangles, seed) if validation_rectangles else \
         (rects.images, [])
     pool_rects = rects.take_images(pool)
@@ -284,13 +284,14 @@ def cross_validate(rects: RectangleSet, variants: Sequence[str], config, split: 
         for fold in range(n_run):
             train_numbers, test_numbers = fold_train_test(folds, fold)
             train, test = pool_rects.take_images(train_numbers), pool_rects.take_images(test_numbers)
-            pre = make_preprocessor(variant).fit(train.batch)
-            x, s = pre.transform_parts(train.batch)
+            train_batch, train_labels = augmented(train.batch, _labels(train), cfg.augment)
+            pre = make_preprocessor(variant).fit(train_batch)
+            x, s = pre.transform_parts(train_batch)
             val = None
             if val_rects is not None and len(val_rects):
                 val = (pre.transform(val_rects.batch)[0], _labels(val_rects))
             t0 = time.perf_counter()
-            net, report = train_network(x, s, _labels(train), pre.modes, cfg, val, progress, f'{variant} fold {fold}')
+            net, report = train_network(x, s, train_labels, pre.modes, cfg, val, progress, f'{variant} fold {fold}')
             seconds = time.perf_counter() - t0
             test_acc = accuracy(net.logits(pre.transform(test.batch)[0]), test.labels)
             from deepgrasp_ros.core.feature_figure import mean_modes_used, modes_used_summary

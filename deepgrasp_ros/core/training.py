@@ -42,6 +42,28 @@ VARIANTS: dict[str, dict] = {
 MODALITY_GROUPS = (('depth',), ('Y', 'U', 'V'), ('nx', 'ny', 'nz'))
 
 
+# Training-set augmentation by the patch's mirror symmetries (features.mirrored): (flip rows, flip columns) copies
+# added to the original. 'rot180' is the identical grasp with its plates swapped; 'mirrors' adds the two
+# mirror-image scenes too.
+AUGMENTATIONS: dict[str, tuple[tuple[bool, bool], ...]] = {
+    'none': (),
+    'rot180': ((True, True),),
+    'mirrors': ((True, True), (True, False), (False, True)),
+}
+
+
+def augmented(batch, labels: np.ndarray, augment: str):
+    """(batch, labels) with the mirrored copies of `augment` appended (the original rows first)."""
+    from deepgrasp_ros.core.features import FeatureBatch, mirrored
+
+    labels = np.asarray(labels)
+    flips = AUGMENTATIONS[augment]
+    if not flips:
+        return batch, labels
+    copies = [batch] + [mirrored(batch, rows, cols) for rows, cols in flips]
+    return FeatureBatch.concatenate(copies), np.concatenate([labels] * len(copies))
+
+
 @dataclass
 class TrainConfig:
     """Hyper-parameters; defaults are the original code's constants."""
@@ -63,6 +85,7 @@ class TrainConfig:
     precision: str = 'mixed'
     seed: int = 0
     select_epoch_on_validation: bool = False   # deviation (off by default): keep the epoch best on validation
+    augment: str = 'none'   # deviation (off by default): add mirrored copies of the training rectangles (AUGMENTATIONS)
 
     def __post_init__(self):
         if self.variant not in VARIANTS:
@@ -70,6 +93,8 @@ class TrainConfig:
         self.hidden = tuple(int(h) for h in self.hidden)
         if len(self.hidden) != 2 or min(self.hidden) < 1:
             raise InputError(f'hidden sizes must be two positive integers, not {self.hidden}')
+        if self.augment not in AUGMENTATIONS:
+            raise InputError(f'unknown augmentation {self.augment!r}; choose one of {", ".join(AUGMENTATIONS)}')
 
     @property
     def spec(self) -> dict:
@@ -282,6 +307,7 @@ def train_two_stage(train_batch, train_labels, config: TrainConfig, small_hidden
                     large_hidden=(200, 200), validation_batch=None, validation_labels=None,
                     progress: bool = False, manifest: dict | None = None) -> tuple[TwoStageModel, dict]:
     """Fit the whitening on the training features, then train the small and the large network the same way."""
+    train_batch, train_labels = augmented(train_batch, train_labels, config.augment)
     pre = make_preprocessor(config.variant).fit(train_batch)
     x, s = pre.transform_parts(train_batch)
     val = None
