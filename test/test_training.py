@@ -134,3 +134,16 @@ def test_feature_figure_counts_modes_and_draws_one_row_per_unit(tmp_path):
     assert np.all(image[1:25, 1:25] == 255) and np.all(image[1:25, 26:50] == 127)   # unit 0: depth on, Y flat
     path = write_feature_figure(tmp_path / 'f.png', w, ('depth', 'Y', 'U', 'V', 'nx', 'ny', 'nz'), columns=2)
     assert cv2.imread(str(path)).shape[1] > 2 * 7 * 24
+
+
+def test_augment_flag_offers_exactly_the_known_augmentations():
+    """`--augment` lists its choices without importing torch; they must stay the keys of AUGMENTATIONS."""
+    import argparse
+
+    from deepgrasp_ros.commands.common_options import add_augment_option
+    from deepgrasp_ros.core.training import AUGMENTATIONS
+
+    parser = argparse.ArgumentParser()
+    add_augment_option(parser)
+    (action,) = [a for a in parser._actions if a.dest == 'augment']
+    assert tuple(action.choices) == tuple(AUGMENTATIONS) and action.default == 'none'

@@ -1,5 +1,5 @@
-"""Options shared by several commands: those that read a whole dataset (`deepgrasp train`, `deepgrasp evaluate`),
-and the grasp-check switch of the commands that detect (`deepgrasp detect`, `deepgrasp demo`).
+"""Options shared by several commands: those that read a whole dataset and train (`deepgrasp train`, `deepgrasp
+evaluate`), and the grasp-check switch of the commands that detect (`deepgrasp detect`, `deepgrasp demo`).
 
 One definition, so that the same flag means the same thing, with the same help text, in both commands. This module
 is not a subcommand itself (cli.SUBCOMMAND_MODULES does not list it).
@@ -29,6 +29,15 @@ def apply_threads(threads: int | None) -> None:
         raise InputError(f'--threads must be at least 1, got {threads}')
     import torch
     torch.set_num_threads(threads)
+
+
+def add_augment_option(parser: argparse.ArgumentParser) -> None:
+    """--augment none | rot180 | mirrors: the keys of training.AUGMENTATIONS (listed here so that --help does not
+    import torch; TrainConfig refuses any other value)."""
+    parser.add_argument('--augment', choices=('none', 'rot180', 'mirrors'), default='none',
+                        help='add mirrored copies of the training rectangles (a deviation from the paper): rot180 = '
+                             'each rectangle turned by 180 degrees (the same grasp), mirrors = also the two '
+                             'mirror-image scenes (4x the data); default none, as the paper')
 
 
 GRASP_CHECK_CHOICES = {'auto': None, 'on': True, 'off': False}

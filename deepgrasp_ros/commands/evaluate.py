@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import argparse
 
-from deepgrasp_ros.commands.common_options import add_dataset_run_options, apply_threads
+from deepgrasp_ros.commands.common_options import add_augment_option, add_dataset_run_options, apply_threads
 
 HELP = 'evaluate a model on a dataset, or cross-validate the training recipe (paper Tables I-III)'
 DESCRIPTION = """\
@@ -49,10 +49,7 @@ def register(subparsers) -> None:
     parser.add_argument('--no-select-epoch', action='store_true',
                         help='CV: keep the last epoch instead of choosing it on the validation set')
     parser.add_argument('--seed', type=int, default=0, help='seed for folds, validation split, initialisation')
-    parser.add_argument('--augment', choices=('none', 'rot180', 'mirrors'), default='none',
-                        help='add mirrored copies of the training rectangles (a deviation from the paper): rot180 = '
-                             'each rectangle turned by 180 degrees (the same grasp), mirrors = also the two '
-                             'mirror-image scenes (4x the data); default none, as the paper')
+    add_augment_option(parser)
     parser.add_argument('--profile', default='dataset', help='detection search profile (config/detector.yaml)')
     parser.add_argument('--no-detection', action='store_true', help='model mode: recognition only')
     parser.add_argument('--detection', action='store_true',

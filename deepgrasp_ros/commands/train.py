@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import argparse
 
-from deepgrasp_ros.commands.common_options import add_dataset_run_options, apply_threads
+from deepgrasp_ros.commands.common_options import add_augment_option, add_dataset_run_options, apply_threads
 
 HELP = 'train both grasp networks (SAE pretraining + fine-tuning) on a dataset and write a model folder'
 DESCRIPTION = """\
@@ -35,10 +35,7 @@ def register(subparsers) -> None:
     parser.add_argument('--epochs', type=int, default=15, help='fine-tuning epochs (15; the first 5 classifier-only)')
     parser.add_argument('--epoch-iters', type=int, default=10, metavar='N', help='L-BFGS iterations per epoch (10)')
     parser.add_argument('--seed', type=int, default=0, help='seed for initialisation and the validation split (0)')
-    parser.add_argument('--augment', choices=('none', 'rot180', 'mirrors'), default='none',
-                        help='add mirrored copies of the training rectangles (a deviation from the paper): rot180 = '
-                             'each rectangle turned by 180 degrees (the same grasp), mirrors = also the two '
-                             'mirror-image scenes (4x the data); default none, as the paper')
+    add_augment_option(parser)
     parser.add_argument('--val-split', choices=('object', 'image'), default='object',
                         help='hold out whole objects (default) or whole images for validation')
     parser.add_argument('--val-rectangles', type=int, default=300, metavar='N',

@@ -253,13 +253,13 @@ class WindowScorer:
             per_box = 1.0 / np.maximum(count / (self.patch * self.patch), self.pre.cap_fraction)
         else:
             per_box = np.ones(n)
+        a = per_box.astype(np.float32)[:, None, None]
         masked = np.empty((n, 4, rh, rw), np.float32)
-        np.multiply(centred, per_box.astype(np.float32)[:, None, None], out=masked[:, 0])
+        np.multiply(centred, a, out=masked[:, 0])
         valid32 = valid.astype(np.float32)
-        np.multiply(boxes.rest[:, 4:7], (valid32 * per_box.astype(np.float32)[:, None, None])[:, None],
-                    out=masked[:, 1:4])
+        np.multiply(boxes.rest[:, 4:7], (valid32 * a)[:, None], out=masked[:, 1:4])
         return FactoredInputs(boxes.rest[:, 0:3].reshape(n, -1), masked.reshape(n, -1), valid32.reshape(n, -1),
-                              per_box.astype(np.float32)[:, None])
+                              a[:, :, 0])
 
     def _window_means(self, window: tuple) -> np.ndarray:
         """Per-feature means of one content window in the units of `_inputs_all_channels` (colour means divided

@@ -345,7 +345,7 @@ def mirrored(batch: FeatureBatch, flip_rows: bool, flip_cols: bool) -> FeatureBa
         rows, cols = slice(r0, r0 + rh), slice(c0, c0 + rw)
         axes = tuple(a for a, flip in ((2, flip_rows), (3, flip_cols)) if flip)
         for array in (values, mask):
-            array[index, :, rows, cols] = np.flip(array[index][:, :, rows, cols], axis=axes)
+            array[index, :, rows, cols] = np.flip(array[index, :, rows, cols], axis=axes)
     if flip_cols:
         values[:, CHANNELS.index('nx')] *= -1.0
     if flip_rows:
@@ -521,7 +521,8 @@ class RotatedCanvas:
                     row_range=None) -> tuple[np.ndarray, np.ndarray]:
         """The boxes resized into the receptive field, before padding: depth float64 (N, rh, rw) and Y, U, V,
         valid, nx, ny, nz float32 (N, 7, rh, rw) (see `ResizedBoxes`). `column_grid` and `row_range` (first, end)
-        bound the shared column pass of this width: every box must lie inside them (default: these boxes')."""
+        bound the shared column pass of this width: every box must lie inside them (default: these boxes' columns
+        and every canvas row)."""
         rows = np.asarray(rows, dtype=np.int64)
         cols = np.asarray(cols, dtype=np.int64)
         rh, rw = fitted_size(h, w)
