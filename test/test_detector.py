@@ -276,3 +276,27 @@ def test_grasp_check_returns_the_first_executable_rectangle_of_the_ranking(scene
     assert default.mode == 'cascade_checked'
     with pytest.raises(InputError, match='unknown detection mode'):
         GraspDetector(model, profile, mode='cascade_chequed')
+
+
+def test_voted_mode_reorders_the_cascades_top_t_by_the_vote(scene, model):
+    from deepgrasp_ros.core.rectangle_vote import vote_order
+
+    color, depth, mask = scene
+    profile = load_profile('dataset', angles_deg=(0, 30, 60, 90, 120, 150), heights_px=(10, 20),
+                           widths_px=(20, 40, 60))
+    detector = GraspDetector(model, profile, top_t=40)
+    results = detector.detect_modes(color, depth, ('cascade', 'cascade_voted', 'two_stage_voted_checked'), mask=mask,
+                                    top_k=40)
+    ranked, voted = results['cascade'], results['cascade_voted']
+    order, shares = vote_order(np.stack(ranked.rectangles), ranked.scores)
+    np.testing.assert_allclose(np.stack(voted.rectangles), np.stack(ranked.rectangles)[order])
+    np.testing.assert_allclose(voted.scores, ranked.scores[order])              # the networks' scores, kept
+    np.testing.assert_allclose(voted.extra['vote_share'], shares[order])
+    assert voted.extra['voters'] == 40 and 'vote' in voted.timing_ms
+    assert voted.mode == 'cascade_voted'
+    checked = results['cascade_voted_checked']
+    assert checked.mode == 'cascade_voted_checked' and 'check' in checked.extra
+    alone = detector.detect(color, depth, mask=mask, mode='cascade_voted')
+    np.testing.assert_allclose(alone.best, voted.best)
+    with pytest.raises(InputError, match='_voted'):
+        GraspDetector(model, profile, mode='cascade_vote')

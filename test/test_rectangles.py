@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 
 from deepgrasp_ros.core.rectangles import (
-    GraspRectangle, angle_difference, angles_equal, describe_rectangles, point_metric, rectangle_corners,
-    rectangle_corners_batch, rectangle_iou, rectangle_metric, rectangle_params,
+    GraspRectangle, angle_difference, angles_equal, describe_rectangles, intersection_areas,
+    pairwise_rectangle_metric, point_metric, rectangle_corners, rectangle_corners_batch, rectangle_iou,
+    rectangle_metric, rectangle_params,
 )
 from deepgrasp_ros.errors import InputError
 
@@ -248,3 +249,43 @@ def test_describe_rectangles_is_json_friendly():
     assert entry['width_px'] == pytest.approx(50.0) and entry['height_px'] == pytest.approx(20.0)
     assert entry['score'] == 0.75
     np.testing.assert_allclose(entry['corners'], corners)
+
+
+# ---------------------------------------------------------------- vectorised intersections and the pairwise metric
+
+def test_vectorised_intersection_areas_match_independent_clipping():
+    rng = np.random.default_rng(11)
+    a = np.stack([random_rectangle(rng) for _ in range(300)])
+    b = np.stack([rectangle_corners(*(r.mean(axis=0) + rng.normal(0, 25, 2)), rng.uniform(-4, 4),
+                                    rng.uniform(5, 120), rng.uniform(5, 80)) for r in a])
+    expected = []
+    for p, q in zip(a, b):
+        clipped = clip_convex(counter_clockwise(p), counter_clockwise(q))
+        expected.append(abs(shoelace(clipped)) if len(clipped) >= 3 else 0.0)
+    got = intersection_areas(a, b)
+    np.testing.assert_allclose(got, expected, atol=1e-6)
+    assert np.count_nonzero(got > 0) > 150
+    np.testing.assert_allclose(intersection_areas(b, a), got, atol=1e-6)       # symmetric
+    np.testing.assert_allclose(intersection_areas(a[:, ::-1], b), got, atol=1e-6)  # orientation free
+
+
+def test_vectorised_intersection_of_grid_neighbours_sharing_edges():
+    """The search's rectangles share edges on its 10 px grid: neither lost nor counted twice."""
+    box = rectangle_corners(10, 10, 0.0, 20, 10)
+    others = np.stack([box, rectangle_corners(30, 10, 0.0, 20, 10), rectangle_corners(15, 10, 0.0, 10, 10),
+                       rectangle_corners(10, 15, 0.0, 20, 20), rectangle_corners(60, 60, 0.3, 5, 5)])
+    np.testing.assert_allclose(intersection_areas(np.repeat(box[None], 5, axis=0), others),
+                               [200.0, 0.0, 100.0, 200.0, 0.0], atol=1e-9)
+    with pytest.raises(InputError, match='as many'):
+        intersection_areas(others, others[:2])
+
+
+def test_pairwise_rectangle_metric_is_the_rectangle_metric_of_every_pair():
+    rng = np.random.default_rng(4)
+    centre = np.array([200.0, 150.0])
+    rects = np.stack([rectangle_corners(*(centre + rng.normal(0, 12, 2)), rng.uniform(0, math.pi),
+                                        rng.uniform(10, 60), rng.uniform(8, 30)) for _ in range(60)])
+    matches = pairwise_rectangle_metric(rects)
+    expected = np.array([[rectangle_metric(a, [b]) for b in rects] for a in rects])
+    assert np.array_equal(matches, expected)
+    assert matches.sum() > 2 * len(rects) and not matches.all()   # both matches and misses off the diagonal

@@ -150,7 +150,7 @@ def test_detection_cross_validation_searches_every_test_image_once_per_row(tmp_p
     result = json.loads(report.read_text())
     cv = result['detection_cv']
     assert not result['partial'] and cv['folds_run'] == 2
-    assert set(cv['rows']) == {'two_stage', 'first_pass', 'second_pass', 'chance', 'control', 'l1'}
+    assert set(cv['rows']) == {'two_stage', 'first_pass', 'second_pass', 'chance', 'control', 'l1', 'two_stage_voted'}
     for row in cv['rows'].values():
         assert row['images'] == 12 and len(row['fold_rectangle_metric']) == 2
         assert 0 <= row['rectangle_metric'] <= 1 and 0 <= row['point_metric'] <= 1

@@ -40,6 +40,14 @@ def add_augment_option(parser: argparse.ArgumentParser) -> None:
                              'mirror-image scenes (4x the data); default none, as the paper')
 
 
+def add_matched_samples_option(parser: argparse.ArgumentParser) -> None:
+    """--matched-samples K: label-matched search samples per training image (core/label_matched_samples.py)."""
+    parser.add_argument('--matched-samples', type=int, default=0, metavar='K',
+                        help='also train on K random candidates per image of the detector\'s own search, labelled by '
+                             'the rectangle metric against the image\'s labels (at most 40 %% positives; ambiguous '
+                             'ones dropped); a deviation from the paper, 0 (default) = the labels alone')
+
+
 GRASP_CHECK_CHOICES = {'auto': None, 'on': True, 'off': False}
 
 

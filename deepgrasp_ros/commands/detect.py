@@ -38,8 +38,9 @@ def register(subparsers) -> None:
                         help='search profile of config/detector.yaml: dataset, baxter_thin, baxter_wide, pr2 '
                              '(default: dataset)')
     parser.add_argument('--mode', default='cascade',
-                        choices=['cascade', 'exhaustive', 'single_small', 'single_large', 'chance'],
-                        help='cascade (default, two-stage), exhaustive / single_large (large network on every '
+                        choices=['cascade', 'cascade_voted', 'exhaustive', 'single_small', 'single_large', 'chance'],
+                        help='cascade (default, two-stage), cascade_voted (the two-stage top T ordered by their vote, '
+                             'ours: core/rectangle_vote.py), exhaustive / single_large (large network on every '
                              'candidate), single_small (first pass only), chance (random scores)')
     add_grasp_check_option(parser, 'as the profile says (on for baxter_thin, baxter_wide, pr2; off for dataset); '
                                    'assumes the nominal Kinect intrinsics')

@@ -3,7 +3,8 @@ from __future__ import annotations
 
 import argparse
 
-from deepgrasp_ros.commands.common_options import add_augment_option, add_dataset_run_options, apply_threads
+from deepgrasp_ros.commands.common_options import (add_augment_option, add_dataset_run_options,
+                                                   add_matched_samples_option, apply_threads)
 
 HELP = 'evaluate a model on a dataset, or cross-validate the training recipe (paper Tables I-III)'
 DESCRIPTION = """\
@@ -50,6 +51,7 @@ def register(subparsers) -> None:
                         help='CV: keep the last epoch instead of choosing it on the validation set')
     parser.add_argument('--seed', type=int, default=0, help='seed for folds, validation split, initialisation')
     add_augment_option(parser)
+    add_matched_samples_option(parser)
     parser.add_argument('--profile', default='dataset', help='detection search profile (config/detector.yaml)')
     parser.add_argument('--no-detection', action='store_true', help='model mode: recognition only')
     parser.add_argument('--detection', action='store_true',
@@ -110,7 +112,7 @@ def _detection(model_dir, data, numbers, profile: str, progress: bool, oracle: b
     try:
         modes = metrics.evaluate_detection_modes(detector, iterate_dataset(dataset, numbers),
                                                  ('cascade', 'single_small', 'single_large', 'chance',
-                                                  'cascade_checked'),
+                                                  'cascade_checked', 'cascade_voted', 'cascade_voted_checked'),
                                                  progress=progress, judge=judge)
         modes['control'] = metrics.evaluate_detection(metrics.ControlDetector(), iterate_dataset(dataset, numbers),
                                                       method='control', progress=progress, judge=judge)
@@ -218,8 +220,9 @@ def _recognition_cv(args, rects, names, config, result: dict, progress: bool) ->
         if args.json:
             _write_json(args.json, dict(result, cv=partial, partial=True, markdown=rec.markdown_tables(partial)))
 
+    samples = _matched_samples(args, rects, progress, result)
     cv = rec.cross_validate(rects, names, config, args.split, args.cv, args.seed, args.folds,
-                            args.val_rectangles, progress, on_fold=save_partial)
+                            args.val_rectangles, progress, on_fold=save_partial, train_samples=samples)
     result['cv'] = cv
     result['variants'] = {k: {'recognition_accuracy': v['recognition_accuracy'], 'std': v['std'],
                               'folds_run': len(v['folds']),
@@ -251,6 +254,7 @@ def _detection_cv(args, rects, variants, config, result: dict, progress: bool) -
 
     load_profile(args.profile)   # a bad profile name fails before any training
     judge = _oracle_judge(CornellDataset(args.data), rects.images, not args.no_oracle)
+    samples = _matched_samples(args, rects, progress, result)
     title = f'Detection (%), {args.split}-wise {args.cv}-fold CV: {len(rects.images)} images of {args.data}'
 
     def save_partial(partial):
@@ -261,7 +265,8 @@ def _detection_cv(args, rects, variants, config, result: dict, progress: bool) -
         cv = cross_validate_detection(rects, args.data, variants, config, args.split, args.cv, args.seed, args.folds,
                                       args.val_rectangles, args.profile, judge, _check_gripper(args.profile, judge),
                                       checked=judge is not None, small_hidden=(args.small_hidden,) * 2,
-                                      large_hidden=(args.hidden,) * 2, progress=progress, on_fold=save_partial)
+                                      large_hidden=(args.hidden,) * 2, progress=progress, on_fold=save_partial,
+                                      train_samples=samples)
     finally:
         if judge is not None:
             judge.close()
@@ -269,6 +274,22 @@ def _detection_cv(args, rects, variants, config, result: dict, progress: bool) -
     markdown = detection_cv_markdown(cv, title)
     print(markdown)
     return markdown
+
+
+def _matched_samples(args, rects, progress: bool, result: dict):
+    """The label-matched search samples of --matched-samples K (None for 0), recorded in `result`."""
+    if args.matched_samples < 0:
+        from deepgrasp_ros.errors import InputError
+        raise InputError(f'--matched-samples must be 0 or more, got {args.matched_samples}')
+    if not args.matched_samples:
+        return None
+    from deepgrasp_ros.core.label_matched_samples import label_matched_samples, samples_summary
+    samples = label_matched_samples(args.data, args.matched_samples, rects.images, seed=args.seed,
+                                    profile=args.profile, progress=progress)
+    result['matched_samples'] = samples_summary(samples, args.matched_samples, args.profile)
+    print(f'matched samples: {len(samples)} rectangles ({int(samples.labels.sum())} positive) of '
+          f'{len(samples.images)} images, added to the training folds only')
+    return samples
 
 
 def _json_default(value):

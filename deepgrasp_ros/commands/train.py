@@ -3,7 +3,8 @@ from __future__ import annotations
 
 import argparse
 
-from deepgrasp_ros.commands.common_options import add_augment_option, add_dataset_run_options, apply_threads
+from deepgrasp_ros.commands.common_options import (add_augment_option, add_dataset_run_options,
+                                                   add_matched_samples_option, apply_threads)
 
 HELP = 'train both grasp networks (SAE pretraining + fine-tuning) on a dataset and write a model folder'
 DESCRIPTION = """\
@@ -36,6 +37,7 @@ def register(subparsers) -> None:
     parser.add_argument('--epoch-iters', type=int, default=10, metavar='N', help='L-BFGS iterations per epoch (10)')
     parser.add_argument('--seed', type=int, default=0, help='seed for initialisation and the validation split (0)')
     add_augment_option(parser)
+    add_matched_samples_option(parser)
     parser.add_argument('--val-split', choices=('object', 'image'), default='object',
                         help='hold out whole objects (default) or whole images for validation')
     parser.add_argument('--val-rectangles', type=int, default=300, metavar='N',
@@ -91,6 +93,14 @@ def run(args) -> int:
     pool, validation = (rec.split_validation(labelled, split, args.val_rectangles, args.seed)
                         if args.val_rectangles > 0 else (rects.images, []))
     train, val = rects.take_images(pool), labelled.take_images(validation)
+    matched = None
+    if args.matched_samples < 0:
+        raise InputError(f'--matched-samples must be 0 or more, got {args.matched_samples}')
+    if args.matched_samples:
+        from deepgrasp_ros.core.label_matched_samples import label_matched_samples, samples_summary
+        samples = label_matched_samples(data, args.matched_samples, train.images, seed=args.seed, progress=progress)
+        matched = samples_summary(samples, args.matched_samples, 'dataset')
+        train = train.joined(samples)
     config = TrainConfig(variant=args.variant, sae_iterations=args.sae_iters, epochs=args.epochs,
                          classifier_epochs=min(5, args.epochs - 1) if args.epochs > 1 else 0,
                          iterations_per_epoch=args.epoch_iters, seed=args.seed, precision=args.precision,
@@ -120,6 +130,7 @@ def run(args) -> int:
                  'search_samples': {'used': bool(args.search_samples), 'rectangles': int(rects.search.sum()),
                                     'positives': int((rects.labels & rects.search).sum()),
                                     'recipe': recipe.get('search_samples')},
+                 'matched_samples': matched,
                  'skipped_rectangles': rects.skipped_rectangles,
                  'train_images': len(train.images), 'train_rectangles': len(train),
                  'validation_images': validation, 'validation_rectangles': len(val),

@@ -22,19 +22,21 @@ from deepgrasp_ros.errors import InputError
 
 # Table III rows of the ablation variants (their two-stage detector); the full method gives four rows itself
 VARIANT_ROW = {'l1_only': 'l1', 'separate_modalities': 'separate_layer1', 'no_mask_scaling': 'no_mask_scaling'}
-FULL_MODES = ('cascade', 'single_small', 'single_large', 'chance')
+FULL_MODES = ('cascade', 'single_small', 'single_large', 'chance', 'cascade_voted')
 
 
 def cross_validate_detection(rects, data_folder, variants: Sequence[str], config, split: str = 'object', k: int = 5,
                              seed: int = 0, folds_to_run: int | None = None, validation_rectangles: int = 300,
                              profile: str = 'dataset', judge=None, gripper=None, checked: bool = False,
                              small_hidden=(50, 50), large_hidden=(200, 200), progress: bool = False, log=print,
-                             on_fold=None) -> dict:
+                             on_fold=None, train_samples=None) -> dict:
     """Detection CV. rects: the dataset's `RectangleSet` (labelled rectangles, with object ids for split='object');
     data_folder: its Cornell folder (the images are read again for detection); variants: 'full' and/or the
     ablations of VARIANT_ROW; config: a `training.TrainConfig`; judge: the simulator's oracle judge (or None);
     checked: also the full method's two-stage + depth-only grasp check row (needs `gripper`). on_fold(results) is
-    called after every fold with the results so far."""
+    called after every fold with the results so far. train_samples: a `RectangleSet` of extra training rows (the
+    label-matched search samples, core/label_matched_samples.py) whose training-fold images join each fold's
+    training set; validation and test stay the labels alone."""
     from deepgrasp_ros.core.cornell import CornellDataset, iterate_dataset
     from deepgrasp_ros.core.detection_metrics import ControlDetector, evaluate_detection, evaluate_detection_modes
     from deepgrasp_ros.core.detector import GraspDetector
@@ -62,6 +64,8 @@ def cross_validate_detection(rects, data_folder, variants: Sequence[str], config
     for fold in range(n_run):
         train_numbers, test_numbers = fold_train_test(folds, fold)
         train, test = pool_rects.take_images(train_numbers), pool_rects.take_images(test_numbers)
+        if train_samples is not None:
+            train = train.joined(train_samples.take_images(train_numbers))
         report: dict = {'fold': fold, 'train_images': len(train_numbers), 'test_images': len(test_numbers),
                         'test_image_numbers': list(test_numbers),
                         'train_rectangles': len(train), 'variants': {}}
@@ -81,7 +85,7 @@ def cross_validate_detection(rects, data_folder, variants: Sequence[str], config
             inputs = model.inputs(test.batch)
             detector = GraspDetector(model, profile=profile, mode='cascade', grasp_check=False, gripper=gripper)
             if variant == 'full':
-                modes, names = FULL_MODES + (('cascade_checked',) if checked else ()), None
+                modes, names = FULL_MODES + (('cascade_checked', 'cascade_voted_checked') if checked else ()), None
             else:
                 modes, names = ('cascade',), {'cascade': VARIANT_ROW[variant]}
             t0 = time.perf_counter()

@@ -42,9 +42,12 @@ TABLE_ROWS = (
     ('second_pass', 'SAE, struct. reg., 2nd pass only'),
     ('two_stage', 'SAE, struct. reg. two-stage'),
     ('two_stage_checked', 'SAE, struct. reg. two-stage + depth-only grasp check (ours, not the paper\'s)'),
+    ('two_stage_voted', 'SAE, struct. reg. two-stage, chosen by the vote of the top T (ours, not the paper\'s)'),
+    ('two_stage_voted_checked', 'SAE, struct. reg. two-stage, vote + depth-only grasp check (ours)'),
 )
 MODE_ROW = {'chance': 'chance', 'single_small': 'first_pass', 'single_large': 'second_pass',
-            'exhaustive': 'second_pass', 'cascade': 'two_stage', 'cascade_checked': 'two_stage_checked'}
+            'exhaustive': 'second_pass', 'cascade': 'two_stage', 'cascade_checked': 'two_stage_checked',
+            'cascade_voted': 'two_stage_voted', 'cascade_voted_checked': 'two_stage_voted_checked'}
 
 
 @dataclass

@@ -8,7 +8,11 @@ Modes (the paper's "Two-stage Detection System" and the rows of its Table III):
 * ``single_small`` ("1st pass only"): the small network alone,
 * ``chance``: random scores over the same candidates (the paper's chance baseline), no network needed.
 
-Any mode with the suffix ``_checked`` (``cascade_checked``, ...) is that mode's ranking followed by the depth-only
+Any mode with the suffix ``_voted`` (``cascade_voted``, ...) orders that mode's ranked top T by the vote of
+`core.rectangle_vote` (a deliberate addition, not the paper's): the rectangle that the largest share of the top T's
+score-softmax would count as a match under the rectangle metric comes first; the rest of the pool follows by score.
+
+Any mode with the suffix ``_checked`` (``cascade_checked``, ``cascade_voted_checked``, ...) is that mode's ranking followed by the depth-only
 grasp check of `core.grasp_check` (a deliberate addition, not the paper's): the ranked top T are checked best first
 and the first executable one is returned first (the networks' best when none passes), the others after it in the
 networks' order, unchecked (each check costs a grasp pose, ~5 ms). Search profiles with
@@ -29,6 +33,7 @@ import numpy as np
 from deepgrasp_ros.core.candidates import (SearchProfile, check_image_fits, iterate_candidates, load_profile,
                                            search_region)
 from deepgrasp_ros.core.grasp_check import GripperGeometry, check_summary, fit_support_plane, rank_checked
+from deepgrasp_ros.core.rectangle_vote import vote_order
 from deepgrasp_ros.core.rgbd import intrinsics_for_image
 from deepgrasp_ros.errors import InputError
 
@@ -39,6 +44,7 @@ MODES = ('cascade', 'exhaustive', 'single_small', 'single_large', 'chance')
 MODE_ALIASES = {'two_stage': 'cascade', 'two-stage': 'cascade', 'first_pass': 'single_small',
                 'second_pass': 'single_large'}
 CHECKED = '_checked'
+VOTED = '_voted'   # comes before CHECKED: cascade_voted_checked = the vote's order, then the grasp check
 MODE_NETWORK = {'cascade': 'small', 'single_small': 'small', 'exhaustive': 'large', 'single_large': 'large'}
 
 
@@ -84,18 +90,32 @@ class DetectionResult:
         return out
 
 
-def _canonical_mode(mode: str) -> str:
+def _split_mode(mode: str) -> tuple[str, bool, bool]:
+    """(network mode, voted, checked) of a mode name such as 'cascade_voted_checked'."""
     checked = mode.endswith(CHECKED)
     base = mode[:-len(CHECKED)] if checked else mode
+    voted = base.endswith(VOTED)
+    base = base[:-len(VOTED)] if voted else base
+    return base, voted, checked
+
+
+def _canonical_mode(mode: str) -> str:
+    base, voted, checked = _split_mode(mode)
     base = MODE_ALIASES.get(base, base)
     if base not in MODES:
         raise InputError(f'unknown detection mode {mode!r}; choose one of {", ".join(MODES)}, or one of them with '
-                         f'the suffix {CHECKED} (followed by the depth-only grasp check)')
-    return base + CHECKED if checked else base
+                         f'the suffix {VOTED} (ordered by the vote of the top T), {CHECKED} (followed by the '
+                         f'depth-only grasp check) or both ({VOTED}{CHECKED})')
+    return base + (VOTED if voted else '') + (CHECKED if checked else '')
 
 
 def base_mode(mode: str) -> str:
-    """The network ranking a (canonical) mode uses: 'cascade_checked' -> 'cascade'."""
+    """The network ranking a (canonical) mode uses: 'cascade_checked', 'cascade_voted' -> 'cascade'."""
+    return _split_mode(mode)[0]
+
+
+def ranking_mode(mode: str) -> str:
+    """The ranking a (canonical) mode's grasp check works on: 'cascade_voted_checked' -> 'cascade_voted'."""
     return mode[:-len(CHECKED)] if mode.endswith(CHECKED) else mode
 
 
@@ -506,6 +526,7 @@ class GraspDetector:
         requested = tuple(dict.fromkeys(_canonical_mode(m) for m in modes))
         modes = tuple(dict.fromkeys(base_mode(m) for m in requested))
         checked = {base_mode(m) for m in requested if m.endswith(CHECKED)}
+        voted = {base_mode(m) for m in requested if _split_mode(m)[1]}
         if self.model is None and any(m != 'chance' for m in modes):
             raise InputError(f'detection modes {[m for m in requested if base_mode(m) != "chance"]} need a model')
         if top_k < 1:
@@ -514,6 +535,8 @@ class GraspDetector:
         check_image_fits(depth.shape, self.profile)
         timing = {'segmentation': 0.0, 'prepare': 0.0, 'features': 0.0, 'whitening': 0.0, 'small': 0.0,
                   'large': 0.0}
+        if voted:
+            timing['vote'] = 0.0
         if checked:
             timing['check'] = 0.0
         t0 = time.perf_counter()
@@ -532,8 +555,9 @@ class GraspDetector:
         else:  # chance only: the search needs the geometry, not the image content
             frame = PreparedFrame(planes=np.zeros((5,) + depth.shape, np.float32),
                                   valid_depth=np.zeros(depth.shape, bool))
-        # a checked mode needs the ranked top T, not only the top k
-        pools = {m: _TopPool(max(top_k, self.top_t) if m == 'cascade' or m in checked else top_k) for m in modes}
+        # a checked or voted mode needs the ranked top T, not only the top k
+        pools = {m: _TopPool(max(top_k, self.top_t) if m == 'cascade' or m in checked | voted else top_k)
+                 for m in modes}
         rng = np.random.default_rng(self.seed)
         total = 0
         heat = {'angle_index': [], 'left': [], 'right': [], 'score': []} if heatmap else None
@@ -658,20 +682,33 @@ class GraspDetector:
             k = min(top_k, len(final_scores))
             common = dict(timing_ms=timing, mask=region.object_mask, candidates=total, profile=self.profile.name,
                           segmentation_method=method, heatmap=heat_out)
-            if m in requested:
-                results[m] = DetectionResult(rectangles=[final_corners[i] for i in range(k)], scores=final_scores[:k],
-                                             mode=m, extra={'crop': region.crop, 'pool': len(pool.scores)}, **common)
-            if m in checked:
+            rankings = {m: (final_corners, final_scores, {})}
+            if m in voted:
                 t0 = time.perf_counter()
-                if support is None:
-                    support = [fit_support_plane(depth, region.object_mask, camera, region.crop)]
-                corners, scores, verdicts = rank_checked(list(final_corners[:self.top_t]), final_scores[:self.top_t],
-                                                         depth, camera, self.gripper, support[0], keep=1)
-                timing['check'] += (time.perf_counter() - t0) * 1e3
-                results[m + CHECKED] = DetectionResult(
-                    rectangles=corners[:k], scores=scores[:k], mode=m + CHECKED,
-                    extra={'crop': region.crop, 'pool': len(pool.scores),
-                           'check': check_summary(verdicts, support[0])}, **common)
+                top = min(self.top_t, len(final_scores))
+                order, shares = vote_order(final_corners[:top], final_scores[:top])
+                rest = np.arange(top, len(final_scores))
+                everything = np.concatenate([order, rest])
+                rankings[m + VOTED] = (final_corners[everything], final_scores[everything],
+                                       {'vote_share': shares[order[:k]].tolist(), 'voters': int(top)})
+                timing['vote'] += (time.perf_counter() - t0) * 1e3
+            for name, (ranked_corners, ranked_scores, vote_info) in rankings.items():
+                if name in requested:
+                    results[name] = DetectionResult(
+                        rectangles=[ranked_corners[i] for i in range(k)], scores=ranked_scores[:k], mode=name,
+                        extra={'crop': region.crop, 'pool': len(pool.scores), **vote_info}, **common)
+                if name + CHECKED in requested:
+                    t0 = time.perf_counter()
+                    if support is None:
+                        support = [fit_support_plane(depth, region.object_mask, camera, region.crop)]
+                    corners, scores, verdicts = rank_checked(list(ranked_corners[:self.top_t]),
+                                                             ranked_scores[:self.top_t], depth, camera, self.gripper,
+                                                             support[0], keep=1)
+                    timing['check'] += (time.perf_counter() - t0) * 1e3
+                    results[name + CHECKED] = DetectionResult(
+                        rectangles=corners[:k], scores=scores[:k], mode=name + CHECKED,
+                        extra={'crop': region.crop, 'pool': len(pool.scores),
+                               'check': check_summary(verdicts, support[0])}, **common)
         timing['total'] = (time.perf_counter() - start) * 1e3
         return {m: results[m] for m in requested}
 

@@ -54,6 +54,15 @@ class RectangleSet:
         return RectangleSet(self.batch.take(keep), self.labels[keep], self.image_numbers[keep],
                             dict(self.object_ids), self.skipped_rectangles)
 
+    def joined(self, other: 'RectangleSet') -> 'RectangleSet':
+        """These rectangles followed by `other`'s (for example a training fold and its search samples)."""
+        from deepgrasp_ros.core.features import FeatureBatch
+        return RectangleSet(FeatureBatch.concatenate([self.batch, other.batch]),
+                            np.concatenate([self.labels, other.labels]),
+                            np.concatenate([self.image_numbers, other.image_numbers]),
+                            {**self.object_ids, **other.object_ids}, self.skipped_rectangles + other.skipped_rectangles,
+                            np.concatenate([self.search, other.search]), self.with_search or other.with_search)
+
     @property
     def images(self) -> list[int]:
         return sorted(set(int(n) for n in self.image_numbers))
@@ -257,13 +266,15 @@ def _labels(rects: RectangleSet) -> np.ndarray:
 
 def cross_validate(rects: RectangleSet, variants: Sequence[str], config, split: str = 'object', k: int = 5,
                    seed: int = 0, folds_to_run: int | None = None, validation_rectangles: int = 300,
-                   progress: bool = False, log=print, on_fold=None) -> dict:
+                   progress: bool = False, log=print, on_fold=None, train_samples: RectangleSet | None = None
+                   ) -> dict:
     """k-fold recognition CV for each variant: one network (config.hidden) per fold, trained on the other folds.
 
     config: a training.TrainConfig (its variant field is replaced per variant). With a validation set the epoch is
     chosen per fold on it (config.select_epoch_on_validation). folds_to_run < k runs only the first folds (report
     says how many ran). on_fold(results) is called after every fold with the results so far (for saving partial
-    results of long runs).
+    results of long runs). train_samples: extra training rows (label-matched search samples) whose training-fold
+    images join each fold's training set; validation and test stay `rects`.
     """
     from deepgrasp_ros.core.training import accuracy, augmented, make_preprocessor, train_network
     pool, validation = split_validation(rects, split, validation_rectangles, seed) if validation_rectangles else \
@@ -284,6 +295,8 @@ def cross_validate(rects: RectangleSet, variants: Sequence[str], config, split: 
         for fold in range(n_run):
             train_numbers, test_numbers = fold_train_test(folds, fold)
             train, test = pool_rects.take_images(train_numbers), pool_rects.take_images(test_numbers)
+            if train_samples is not None:
+                train = train.joined(train_samples.take_images(train_numbers))
             train_batch, train_labels = augmented(train.batch, _labels(train), cfg.augment)
             pre = make_preprocessor(variant).fit(train_batch)
             x, s = pre.transform_parts(train_batch)

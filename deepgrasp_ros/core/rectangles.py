@@ -145,6 +145,88 @@ def rectangle_metric(pred_corners, gt_corners_list: Iterable, angle_deg: float =
     return False
 
 
+def _signed_area(polygons: np.ndarray) -> np.ndarray:
+    """Shoelace area of (P, V, 2) polygons, positive for counter-clockwise (in x right, y up terms)."""
+    x, y = polygons[..., 0], polygons[..., 1]
+    return 0.5 * np.sum(x * np.roll(y, -1, axis=-1) - np.roll(x, -1, axis=-1) * y, axis=-1)
+
+
+def intersection_areas(corners_a, corners_b) -> np.ndarray:
+    """(P,) areas of the intersections of P pairs of convex quadrilaterals ((P, 4, 2) each), all at once.
+
+    Why not shapely per pair: ranking the top T of a search compares ~5,000 pairs per image, about 50 us each in GEOS;
+    this clips every pair's first quadrilateral by the four edges of its second (Sutherland-Hodgman) in vectorised
+    numpy. A clipped convex quadrilateral has at most 8 vertices; vertices on an edge count as inside, so shared
+    edges (frequent in a search on a grid) are neither lost nor counted twice."""
+    a = np.asarray(corners_a, dtype=np.float64).reshape(-1, 4, 2)
+    b = np.asarray(corners_b, dtype=np.float64).reshape(-1, 4, 2)
+    if len(a) != len(b):
+        raise InputError(f'intersection_areas needs as many first as second rectangles, got {len(a)} and {len(b)}')
+    pairs = len(a)
+    if pairs == 0:
+        return np.zeros(0)
+    b = np.where((_signed_area(b) < 0)[:, None, None], b[:, ::-1], b)   # clip edges counter-clockwise
+    poly = np.zeros((pairs, 8, 2))
+    poly[:, :4] = a
+    poly[:, 4:] = a[:, :1]
+    count = np.full(pairs, 4)
+    slots = np.arange(8)[None, :]
+    emitted = np.empty((pairs, 8, 2, 2))
+    scale = np.maximum(np.abs(a).max(axis=(1, 2)), 1.0)
+    for e in range(4):
+        p0, edge = b[:, e], b[:, (e + 1) % 4] - b[:, e]
+        # side > 0: left of the edge = inside a counter-clockwise polygon; a small tolerance keeps shared edges in
+        side = (edge[:, None, 0] * (poly[..., 1] - p0[:, None, 1]) - edge[:, None, 1] * (poly[..., 0] - p0[:, None, 0]))
+        valid = slots < count[:, None]
+        inside = (side >= -(1e-9 * scale * np.hypot(edge[:, 0], edge[:, 1]))[:, None]) & valid
+        # the next vertex of each slot (the last valid one wraps to slot 0): a roll, with the wrap put right
+        nxt_point, nxt_side, nxt_inside = (np.roll(poly, -1, axis=1), np.roll(side, -1, axis=1),
+                                           np.roll(inside, -1, axis=1))
+        last = (count - 1)[:, None] == slots
+        nxt_point = np.where(last[..., None], poly[:, :1], nxt_point)
+        nxt_side = np.where(last, side[:, :1], nxt_side)
+        nxt_inside = np.where(last, inside[:, :1], nxt_inside)
+        crossing = valid & (inside != nxt_inside)
+        denominator = side - nxt_side
+        t = np.divide(side, denominator, out=np.zeros_like(side), where=crossing)
+        # each vertex emits itself (if inside) then the crossing of its edge (if any), compacted in order
+        emitted[:, :, 0] = poly
+        emitted[:, :, 1] = poly + t[..., None] * (nxt_point - poly)
+        keep = np.stack([inside, crossing], axis=2).reshape(pairs, 16)
+        position = np.cumsum(keep, axis=1) - 1
+        row, slot = np.nonzero(keep)
+        count = np.minimum(keep.sum(axis=1), 8)
+        fresh = np.repeat(emitted.reshape(pairs, 16, 2)[:, :1], 8, axis=1)
+        inside_slots = position[row, slot] < 8
+        fresh[row[inside_slots], position[row, slot][inside_slots]] = emitted.reshape(pairs, 16, 2)[row, slot][inside_slots]
+        first = fresh[:, :1].copy()
+        poly = np.where((slots < count[:, None])[..., None], fresh, first)   # pad: repeat the first vertex
+    return np.where(count >= 3, np.abs(_signed_area(poly)), 0.0)
+
+
+def pairwise_rectangle_metric(corners, angle_deg: float = 30.0, iou: float = 0.25) -> np.ndarray:
+    """(N, N) bool: rectangle i would count as a match of rectangle j under the rectangle metric (symmetric)."""
+    c = np.asarray(corners, dtype=np.float64).reshape(-1, 4, 2)
+    n = len(c)
+    closing = (c[:, 1] - c[:, 0]) + (c[:, 2] - c[:, 3])
+    angle = np.arctan2(closing[:, 1], closing[:, 0])
+    turn = np.abs(angle[:, None] - angle[None, :]) % math.pi
+    turn = np.degrees(np.minimum(turn, math.pi - turn))
+    area = np.abs(_signed_area(c))
+    centre = c.mean(axis=1)
+    reach = 0.5 * np.hypot(*(c.max(axis=1) - c.min(axis=1)).T)      # beyond it two rectangles cannot overlap
+    apart = np.hypot(*(centre[:, None] - centre[None, :]).transpose(2, 0, 1)) >= reach[:, None] + reach[None, :]
+    candidate = (np.round(turn, 9) <= angle_deg) & ~apart & ~np.eye(n, dtype=bool)
+    i, j = np.nonzero(np.triu(candidate, 1))
+    inter = intersection_areas(c[i], c[j])
+    union = area[i] + area[j] - inter
+    hit = inter > (iou + 1e-9) * np.maximum(union, 1e-12)   # 'more than 25 %': a float tie at exactly 25 % is no match
+    out = np.eye(n, dtype=bool) & (area > 0)[:, None]
+    out[i[hit], j[hit]] = True
+    out[j[hit], i[hit]] = True
+    return out
+
+
 def point_metric(pred_corners, gt_corners_list: Iterable, max_distance_px: float) -> bool:
     """The paper's point metric: the predicted centre lies within max_distance_px (inclusive) of a ground-truth centre."""
     centre = as_corners(pred_corners).mean(axis=0)

@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from deepgrasp_ros.core.label_matched_samples import sample_search_rectangles
 from deepgrasp_ros.errors import InputError
 from deepgrasp_ros.sim.oracle import AMBIGUOUS_REASONS
 
@@ -29,16 +30,6 @@ SEARCH_NEGATIVE_SUFFIX = 'sneg.txt'
 # Candidates drawn per kept negative: only a few % of the search space are grasps, so drawing more and keeping
 # every positive but only `per_image` negatives gives the rare positives of the search space a voice too.
 DRAWS_PER_SAMPLE = 4
-
-
-def sample_search_rectangles(detector, sample, count: int, seed: int) -> np.ndarray:
-    """`count` candidates drawn uniformly from the detector's search space on `sample` (its own segmentation)."""
-    from deepgrasp_ros.core.detection_metrics import _detection_inputs
-
-    detector.seed = int(seed)
-    result = detector.detect_modes(sample.color, sample.depth, ('chance',), top_k=count,
-                                   **_detection_inputs(sample, 'segmentation'))['chance']
-    return np.asarray(result.rectangles, dtype=np.float64).reshape(-1, 4, 2)
 
 
 def add_search_samples(folder, per_image: int, seed: int = 0, profile: str = 'dataset',
