@@ -7,8 +7,9 @@ sit where many good scores agree. The vote treats the softmax of the top T's log
 distribution over where the grasp is and returns the rectangle that the largest share of it would count as a match
 under the rectangle metric itself (within 30 degrees, IoU above 25 %): the minimum-risk choice for that metric. Ties
 go to the higher score; the network scores are kept, only the order changes. Measured (README, "Raising the
-rectangle metric"): 8 points more rectangle metric on held-out images, 9 points fewer oracle-judged grasps (the
-cluster's centre is more often narrower than the object), so it is a mode, not a default.
+rectangle metric"): 8 points more rectangle metric on held-out images and 14 in the object-wise CV (70.6 %), but 7-9
+points fewer oracle-judged grasps (the cluster's centre is more often narrower than the object), so it is a mode, not
+a default.
 """
 from __future__ import annotations
 
