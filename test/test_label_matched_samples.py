@@ -70,3 +70,13 @@ def test_detection_cv_trains_on_the_samples_of_the_training_folds_only(tmp_path,
     # each fold trains on its training images' labels and samples: together more rows than all the labels
     assert sum(f['train_rectangles'] for f in folds) == labelled + samples['rectangles']
     assert 'matched samples' in capsys.readouterr().out
+
+
+@pytest.mark.parametrize('command', ['train', 'evaluate'])
+def test_a_negative_sample_count_is_refused_before_any_work(tmp_path, capsys, command):
+    data = write_boxes(tmp_path / 'data', images=2, objects=1)
+    extra = ['--out', str(tmp_path / 'model')] if command == 'train' else ['--cv', '2']
+    with pytest.raises(SystemExit) as stop:
+        cli.main([command, '--data', str(data), '--matched-samples', '-1', '--no-progress'] + extra)
+    assert stop.value.code == 2
+    assert '--matched-samples' in capsys.readouterr().err

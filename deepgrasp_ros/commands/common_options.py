@@ -40,9 +40,20 @@ def add_augment_option(parser: argparse.ArgumentParser) -> None:
                              'mirror-image scenes (4x the data); default none, as the paper')
 
 
+def _count(text: str) -> int:
+    """An argparse type: a whole number >= 0 (refused before any data is read)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'expected a whole number, got {text!r}') from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f'must be 0 or more, got {value}')
+    return value
+
+
 def add_matched_samples_option(parser: argparse.ArgumentParser) -> None:
     """--matched-samples K: label-matched search samples per training image (core/label_matched_samples.py)."""
-    parser.add_argument('--matched-samples', type=int, default=0, metavar='K',
+    parser.add_argument('--matched-samples', type=_count, default=0, metavar='K',
                         help='also train on K random candidates per image of the detector\'s own search, labelled by '
                              'the rectangle metric against the image\'s labels (at most 40 %% positives; ambiguous '
                              'ones dropped); a deviation from the paper, 0 (default) = the labels alone')

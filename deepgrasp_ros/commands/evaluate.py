@@ -278,9 +278,6 @@ def _detection_cv(args, rects, variants, config, result: dict, progress: bool) -
 
 def _matched_samples(args, rects, progress: bool, result: dict):
     """The label-matched search samples of --matched-samples K (None for 0), recorded in `result`."""
-    if args.matched_samples < 0:
-        from deepgrasp_ros.errors import InputError
-        raise InputError(f'--matched-samples must be 0 or more, got {args.matched_samples}')
     if not args.matched_samples:
         return None
     from deepgrasp_ros.core.label_matched_samples import label_matched_samples, samples_summary

@@ -94,8 +94,6 @@ def run(args) -> int:
                         if args.val_rectangles > 0 else (rects.images, []))
     train, val = rects.take_images(pool), labelled.take_images(validation)
     matched = None
-    if args.matched_samples < 0:
-        raise InputError(f'--matched-samples must be 0 or more, got {args.matched_samples}')
     if args.matched_samples:
         from deepgrasp_ros.core.label_matched_samples import label_matched_samples, samples_summary
         samples = label_matched_samples(data, args.matched_samples, train.images, seed=args.seed, progress=progress)

@@ -12,10 +12,10 @@ Any mode with the suffix ``_voted`` (``cascade_voted``, ...) orders that mode's 
 `core.rectangle_vote` (a deliberate addition, not the paper's): the rectangle that the largest share of the top T's
 score-softmax would count as a match under the rectangle metric comes first; the rest of the pool follows by score.
 
-Any mode with the suffix ``_checked`` (``cascade_checked``, ``cascade_voted_checked``, ...) is that mode's ranking followed by the depth-only
-grasp check of `core.grasp_check` (a deliberate addition, not the paper's): the ranked top T are checked best first
-and the first executable one is returned first (the networks' best when none passes), the others after it in the
-networks' order, unchecked (each check costs a grasp pose, ~5 ms). Search profiles with
+Any mode with the suffix ``_checked`` (``cascade_checked``, ``cascade_voted_checked``, ...) is that mode's ranking
+followed by the depth-only grasp check of `core.grasp_check` (a deliberate addition, not the paper's): the ranked top
+T are checked best first and the first executable one is returned first (the ranking's best when none passes), the
+others after it in the ranking's order, unchecked (each check costs a grasp pose, ~5 ms). Search profiles with
 ``grasp_check: true`` (the robot profiles) make `detect` use the checked variant of the detector's mode.
 
 Scores are the networks' positive-class logits (the original ranked by the raw positive logit too). Candidate
@@ -113,10 +113,6 @@ def base_mode(mode: str) -> str:
     """The network ranking a (canonical) mode uses: 'cascade_checked', 'cascade_voted' -> 'cascade'."""
     return _split_mode(mode)[0]
 
-
-def ranking_mode(mode: str) -> str:
-    """The ranking a (canonical) mode's grasp check works on: 'cascade_voted_checked' -> 'cascade_voted'."""
-    return mode[:-len(CHECKED)] if mode.endswith(CHECKED) else mode
 
 
 def network_inputs(model, batch) -> np.ndarray:
