@@ -363,12 +363,9 @@ def _round_half_away(x: np.ndarray) -> np.ndarray:
 
 def _rectangle_geometry(corners: np.ndarray):
     """Centres (N, 2), u (N, 2), v (N, 2), widths, heights from (N, 4, 2) corners (rectangles.py convention)."""
-    p = corners
-    centres = p.mean(axis=1)
-    closing = (p[:, 1] - p[:, 0]) + (p[:, 2] - p[:, 3])
-    angles = np.arctan2(closing[:, 1], closing[:, 0])
-    widths = 0.5 * (np.linalg.norm(p[:, 1] - p[:, 0], axis=1) + np.linalg.norm(p[:, 2] - p[:, 3], axis=1))
-    heights = 0.5 * (np.linalg.norm(p[:, 2] - p[:, 1], axis=1) + np.linalg.norm(p[:, 3] - p[:, 0], axis=1))
+    from deepgrasp_ros.core.rectangles import rectangle_params_batch
+
+    centres, angles, widths, heights = rectangle_params_batch(corners)
     u = np.stack([np.cos(angles), np.sin(angles)], axis=1)
     v = np.stack([-np.sin(angles), np.cos(angles)], axis=1)
     return centres, u, v, widths, heights

@@ -49,29 +49,25 @@ def sample_search_rectangles(detector, sample, count: int, seed: int) -> np.ndar
 def match_labels(candidates: np.ndarray, positives: Sequence) -> tuple[np.ndarray, np.ndarray]:
     """(matches, clear_misses), two (N,) bool arrays: a candidate matches when the rectangle metric accepts it for
     some positive; it is a clear miss when, for every positive, it is more than NEGATIVE_ANGLE_DEG off or overlaps
-    it at most NEGATIVE_IOU. Angles and centre distances are tested first so that few IoUs need polygon clipping."""
-    from deepgrasp_ros.core.rectangles import angle_difference, rectangle_iou, rectangle_params
+    it at most NEGATIVE_IOU. Angles and centre distances are tested first so that few pairs need clipping."""
+    from deepgrasp_ros.core.rectangles import metric_accepts, overlaps, rectangle_params_batch
 
     candidates = np.asarray(candidates, dtype=np.float64).reshape(-1, 4, 2)
-    n = len(candidates)
-    matches = np.zeros(n, bool)
-    near = np.zeros(n, bool)
-    if n == 0 or len(positives) == 0:
+    matches = np.zeros(len(candidates), bool)
+    near = np.zeros(len(candidates), bool)
+    if len(candidates) == 0 or len(positives) == 0:
         return matches, ~near
-    cand = np.array([rectangle_params(c) for c in candidates])
-    for gt in positives:
-        gt = np.asarray(gt, dtype=np.float64).reshape(4, 2)
-        gx, gy, gangle, gw, gh = rectangle_params(gt)
-        angle = np.degrees([angle_difference(a, gangle) for a in cand[:, 2]])
-        reach = 0.5 * (np.hypot(cand[:, 3], cand[:, 4]) + math.hypot(gw, gh))   # beyond it the rectangles are apart
-        close = (angle <= NEGATIVE_ANGLE_DEG) & (np.hypot(cand[:, 0] - gx, cand[:, 1] - gy) < reach)
-        for i in np.flatnonzero(close & ~matches):
-            iou = rectangle_iou(candidates[i], gt)
-            if iou > NEGATIVE_IOU:
-                near[i] = True
-                # the metric's own test (core.rectangles.rectangle_metric): within 30 degrees, IoU > 0.25
-                if round(float(angle[i]), 9) <= 30.0 and iou > 0.25:
-                    matches[i] = True
+    labels = np.asarray(positives, dtype=np.float64).reshape(-1, 4, 2)
+    (centre, angle, width, height), (gcentre, gangle, gwidth, gheight) = (rectangle_params_batch(candidates),
+                                                                          rectangle_params_batch(labels))
+    turn = np.abs(angle[:, None] - gangle[None, :]) % math.pi
+    turn = np.degrees(np.minimum(turn, math.pi - turn))                          # (candidates, labels)
+    reach = 0.5 * (np.hypot(width, height)[:, None] + np.hypot(gwidth, gheight)[None, :])   # beyond it: apart
+    close = (turn <= NEGATIVE_ANGLE_DEG) & (np.hypot(*(centre[:, None] - gcentre[None, :]).transpose(2, 0, 1)) < reach)
+    i, j = np.nonzero(close)
+    inter, union = overlaps(candidates[i], labels[j])
+    near[i[inter > NEGATIVE_IOU * union]] = True
+    matches[i[metric_accepts(turn[i, j], inter, union)]] = True   # the rectangle metric's own test
     return matches, ~near
 
 

@@ -97,6 +97,16 @@ def rectangle_params(corners) -> tuple[float, float, float, float, float]:
     return float(cx), float(cy), float(angle), float(width), float(height)
 
 
+def rectangle_params_batch(corners: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Centres (N, 2), angles, widths, heights (N,) of (N, 4, 2) corners: `rectangle_params` for many at once."""
+    p = np.asarray(corners, dtype=np.float64).reshape(-1, 4, 2)
+    closing = (p[:, 1] - p[:, 0]) + (p[:, 2] - p[:, 3])
+    angles = np.arctan2(closing[:, 1], closing[:, 0])
+    widths = 0.5 * (np.linalg.norm(p[:, 1] - p[:, 0], axis=1) + np.linalg.norm(p[:, 2] - p[:, 3], axis=1))
+    heights = 0.5 * (np.linalg.norm(p[:, 2] - p[:, 1], axis=1) + np.linalg.norm(p[:, 3] - p[:, 0], axis=1))
+    return p.mean(axis=1), angles, widths, heights
+
+
 def normalize_angle(angle: float) -> float:
     """Map an angle to [-pi/2, pi/2), the canonical representative modulo pi."""
     return (angle + math.pi / 2) % math.pi - math.pi / 2
@@ -204,24 +214,35 @@ def intersection_areas(corners_a, corners_b) -> np.ndarray:
     return np.where(count >= 3, np.abs(_signed_area(poly)), 0.0)
 
 
+def overlaps(corners_a, corners_b) -> tuple[np.ndarray, np.ndarray]:
+    """(intersection, union) areas of P pairs of convex quadrilaterals ((P, 4, 2) each)."""
+    a = np.asarray(corners_a, dtype=np.float64).reshape(-1, 4, 2)
+    b = np.asarray(corners_b, dtype=np.float64).reshape(-1, 4, 2)
+    inter = intersection_areas(a, b)
+    return inter, np.abs(_signed_area(a)) + np.abs(_signed_area(b)) - inter
+
+
+def metric_accepts(turn_deg: np.ndarray, inter: np.ndarray, union: np.ndarray, angle_deg: float = 30.0,
+                   iou: float = 0.25) -> np.ndarray:
+    """The rectangle metric's test on arrays of pairs: angle within angle_deg (inclusive, degrees rounded to 1e-9 as
+    in `rectangle_metric`) and intersection over union above iou ('more than 25 %': a float tie at exactly 25 %, which
+    rectangles on the search's grid produce, is no match)."""
+    return (np.round(turn_deg, 9) <= angle_deg) & (inter > (iou + 1e-9) * np.maximum(union, 1e-12))
+
+
 def pairwise_rectangle_metric(corners, angle_deg: float = 30.0, iou: float = 0.25) -> np.ndarray:
     """(N, N) bool: rectangle i would count as a match of rectangle j under the rectangle metric (symmetric)."""
     c = np.asarray(corners, dtype=np.float64).reshape(-1, 4, 2)
     n = len(c)
-    closing = (c[:, 1] - c[:, 0]) + (c[:, 2] - c[:, 3])
-    angle = np.arctan2(closing[:, 1], closing[:, 0])
+    centre, angle, _, _ = rectangle_params_batch(c)
     turn = np.abs(angle[:, None] - angle[None, :]) % math.pi
     turn = np.degrees(np.minimum(turn, math.pi - turn))
-    area = np.abs(_signed_area(c))
-    centre = c.mean(axis=1)
     reach = 0.5 * np.hypot(*(c.max(axis=1) - c.min(axis=1)).T)      # beyond it two rectangles cannot overlap
     apart = np.hypot(*(centre[:, None] - centre[None, :]).transpose(2, 0, 1)) >= reach[:, None] + reach[None, :]
     candidate = (np.round(turn, 9) <= angle_deg) & ~apart & ~np.eye(n, dtype=bool)
     i, j = np.nonzero(np.triu(candidate, 1))
-    inter = intersection_areas(c[i], c[j])
-    union = area[i] + area[j] - inter
-    hit = inter > (iou + 1e-9) * np.maximum(union, 1e-12)   # 'more than 25 %': a float tie at exactly 25 % is no match
-    out = np.eye(n, dtype=bool) & (area > 0)[:, None]
+    hit = metric_accepts(turn[i, j], *overlaps(c[i], c[j]), angle_deg, iou)
+    out = np.eye(n, dtype=bool) & (np.abs(_signed_area(c)) > 0)[:, None]
     out[i[hit], j[hit]] = True
     out[j[hit], i[hit]] = True
     return out
