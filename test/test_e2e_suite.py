@@ -116,3 +116,38 @@ def test_sim_source_in_one_process(suite_factory):
     finally:
         probe.close()
     assert suite.interrupt() == 0, suite.log()
+
+
+def test_processes_that_ignore_ctrl_c_are_named_and_killed_after_one_shared_grace_period(monkeypatch, capsys):
+    """`deepgrasp run --processes` on Ctrl-C: a node stuck in its shutdown is killed and named, never left running."""
+    import argparse
+    import sys
+
+    from deepgrasp_ros.commands import run as run_command
+
+    stubborn = [sys.executable, '-c', 'import signal, time; signal.signal(signal.SIGINT, signal.SIG_IGN); '
+                'print("up", flush=True); time.sleep(120)']
+    polite = [sys.executable, '-c', 'import time; print("up", flush=True); time.sleep(120)']
+    started = []
+
+    def command(role, args, extra):
+        return stubborn if role != 'segmentation' else polite
+
+    real_popen = run_command.subprocess.Popen
+
+    def popen(*args, **kwargs):
+        process = real_popen(*args, **kwargs)
+        started.append(process)
+        return process
+
+    monkeypatch.setattr(run_command, 'node_command', command)
+    monkeypatch.setattr(run_command.subprocess, 'Popen', popen)
+    monkeypatch.setattr(run_command, 'STOP_GRACE_S', 1.0)
+    status = run_command.run_processes(argparse.Namespace(duration=1.0), ['detection', 'segmentation', 'grasp_pose'],
+                                       [])
+    err = capsys.readouterr().err
+    assert status == 0
+    assert all(process.poll() is not None for process in started) and len(started) == 3
+    assert 'node detection did not stop within 1 s of the interrupt; killed' in err
+    assert 'node grasp_pose did not stop within 1 s of the interrupt; killed' in err
+    assert 'segmentation' not in err   # it stopped on the interrupt

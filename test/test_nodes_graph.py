@@ -74,6 +74,8 @@ class NodeProcess:
             self.process.send_signal(signal.SIGINT)
         try:
             return self.process.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            raise AssertionError(f'still running {timeout:.0f} s after Ctrl-C; its log:\n{self.log()}') from None
         finally:
             self.kill()
 

@@ -149,6 +149,9 @@ def node_command(role: str, args, extra: list[str]) -> list[str]:
     return command
 
 
+STOP_GRACE_S = 5.0   # how long the nodes get, together, to stop cleanly after Ctrl-C before they are killed
+
+
 def run_processes(args, roles: list[str], extra: list[str]) -> int:
     processes = [subprocess.Popen(node_command(role, args, extra), env=os.environ.copy()) for role in roles]
     deadline = None if args.duration is None else time.monotonic() + args.duration
@@ -168,10 +171,14 @@ def run_processes(args, roles: list[str], extra: list[str]) -> int:
         for process in processes:
             if process.poll() is None:
                 process.send_signal(signal.SIGINT)
-        for process in processes:
+        # one shared grace period, not one per node: a node stuck in its shutdown must not multiply the wait
+        grace_end = time.monotonic() + STOP_GRACE_S
+        for role, process in zip(roles, processes):
             try:
-                process.wait(timeout=5)
+                process.wait(timeout=max(0.0, grace_end - time.monotonic()))
             except subprocess.TimeoutExpired:
+                print(f'deepgrasp run: node {role} did not stop within {STOP_GRACE_S:.0f} s of the interrupt; killed',
+                      file=sys.stderr, flush=True)
                 process.kill()
                 process.wait()
     print('deepgrasp run: stopped', flush=True)
