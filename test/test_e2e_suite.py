@@ -118,36 +118,49 @@ def test_sim_source_in_one_process(suite_factory):
     assert suite.interrupt() == 0, suite.log()
 
 
-def test_processes_that_ignore_ctrl_c_are_named_and_killed_after_one_shared_grace_period(monkeypatch, capsys):
-    """`deepgrasp run --processes` on Ctrl-C: a node stuck in its shutdown is killed and named, never left running."""
+def test_run_processes_stops_every_node_on_sigterm_and_kills_and_names_the_ones_that_ignore_it(monkeypatch, capsys):
+    """`deepgrasp run --processes` on SIGTERM (as on Ctrl-C): the nodes get the interrupt, even when this process
+    was started with SIGINT ignored (a shell's background job); one stuck in its shutdown is killed and named after
+    one shared grace period, never left running."""
     import argparse
+    import signal
     import sys
+    import threading
 
     from deepgrasp_ros.commands import run as run_command
 
     stubborn = [sys.executable, '-c', 'import signal, time; signal.signal(signal.SIGINT, signal.SIG_IGN); '
-                'print("up", flush=True); time.sleep(120)']
-    polite = [sys.executable, '-c', 'import time; print("up", flush=True); time.sleep(120)']
+                'time.sleep(120)']
+    polite = [sys.executable, '-c', 'import time; time.sleep(120)']   # stops on SIGINT only if it is not ignored
     started = []
-
-    def command(role, args, extra):
-        return stubborn if role != 'segmentation' else polite
-
     real_popen = run_command.subprocess.Popen
 
     def popen(*args, **kwargs):
-        process = real_popen(*args, **kwargs)
-        started.append(process)
-        return process
+        started.append(real_popen(*args, **kwargs))
+        return started[-1]
 
-    monkeypatch.setattr(run_command, 'node_command', command)
+    monkeypatch.setattr(run_command, 'node_command', lambda role, args, extra: polite if role == 'segmentation'
+                        else stubborn)
     monkeypatch.setattr(run_command.subprocess, 'Popen', popen)
     monkeypatch.setattr(run_command, 'STOP_GRACE_S', 1.0)
-    status = run_command.run_processes(argparse.Namespace(duration=1.0), ['detection', 'segmentation', 'grasp_pose'],
-                                       [])
+    previous_int = signal.signal(signal.SIGINT, signal.SIG_IGN)   # as in a background job
+    previous_term = signal.getsignal(signal.SIGTERM)
+    timer = threading.Timer(2.0, os.kill, (os.getpid(), signal.SIGTERM))
+    timer.start()
+    try:
+        status = run_command.run_processes(argparse.Namespace(duration=None),
+                                           ['detection', 'segmentation', 'grasp_pose'], [])
+    finally:
+        timer.cancel()
+        assert signal.getsignal(signal.SIGTERM) == previous_term   # restored
+        signal.signal(signal.SIGINT, previous_int)
+        for process in started:
+            if process.poll() is None:
+                process.kill()
     err = capsys.readouterr().err
     assert status == 0
-    assert all(process.poll() is not None for process in started) and len(started) == 3
+    assert len(started) == 3 and all(process.poll() is not None for process in started)
     assert 'node detection did not stop within 1 s of the interrupt; killed' in err
     assert 'node grasp_pose did not stop within 1 s of the interrupt; killed' in err
-    assert 'segmentation' not in err   # it stopped on the interrupt
+    assert 'segmentation' not in err   # it stopped on the forwarded interrupt
+    assert started[1].returncode != -signal.SIGKILL

@@ -152,11 +152,23 @@ def node_command(role: str, args, extra: list[str]) -> list[str]:
 STOP_GRACE_S = 5.0   # how long the nodes get, together, to stop cleanly after Ctrl-C before they are killed
 
 
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
 def run_processes(args, roles: list[str], extra: list[str]) -> int:
-    processes = [subprocess.Popen(node_command(role, args, extra), env=os.environ.copy()) for role in roles]
-    deadline = None if args.duration is None else time.monotonic() + args.duration
+    """Start one process per node and stop them all on Ctrl-C or SIGTERM (or when one of them exits).
+
+    Why the explicit handlers: a shell starts background jobs with SIGINT ignored, and an ignored signal stays ignored
+    in every child, so neither this process nor its nodes would stop on the interrupt; without a SIGTERM handler a
+    `kill` would leave the node processes orphaned. A handler (unlike SIG_IGN) is reset to the default in the children.
+    """
+    previous = {number: signal.signal(number, _interrupt) for number in (signal.SIGINT, signal.SIGTERM)}
+    processes = []
     status = 0
     try:
+        processes += [subprocess.Popen(node_command(role, args, extra), env=os.environ.copy()) for role in roles]
+        deadline = None if args.duration is None else time.monotonic() + args.duration
         while deadline is None or time.monotonic() < deadline:
             failed = [(role, p.returncode) for role, p in zip(roles, processes) if p.poll() is not None]
             if failed:
@@ -168,6 +180,8 @@ def run_processes(args, roles: list[str], extra: list[str]) -> int:
     except KeyboardInterrupt:
         pass
     finally:
+        for number in previous:   # a second Ctrl-C must not cut the stop short and leave nodes running
+            signal.signal(number, signal.SIG_IGN)
         for process in processes:
             if process.poll() is None:
                 process.send_signal(signal.SIGINT)
@@ -181,5 +195,8 @@ def run_processes(args, roles: list[str], extra: list[str]) -> int:
                       file=sys.stderr, flush=True)
                 process.kill()
                 process.wait()
+        for number, handler in previous.items():
+            if handler is not None:   # None: not installed from Python, nothing to restore
+                signal.signal(number, handler)
     print('deepgrasp run: stopped', flush=True)
     return status
