@@ -159,15 +159,16 @@ def _interrupt(signum, frame):
 def run_processes(args, roles: list[str], extra: list[str]) -> int:
     """Start one process per node and stop them all on Ctrl-C or SIGTERM (or when one of them exits).
 
-    Why the explicit handlers: a shell starts background jobs with SIGINT ignored, and an ignored signal stays ignored
-    in every child, so neither this process nor its nodes would stop on the interrupt; without a SIGTERM handler a
-    `kill` would leave the node processes orphaned. A handler (unlike SIG_IGN) is reset to the default in the children.
+    Why the explicit handlers: a shell starts background jobs with SIGINT ignored and Python keeps it ignored, so this
+    process would not stop on the interrupt; without a SIGTERM handler a `kill` would leave the node processes
+    orphaned. A handler (unlike SIG_IGN) is reset to the default in the children.
     """
     previous = {number: signal.signal(number, _interrupt) for number in (signal.SIGINT, signal.SIGTERM)}
     processes = []
     status = 0
     try:
-        processes += [subprocess.Popen(node_command(role, args, extra), env=os.environ.copy()) for role in roles]
+        for role in roles:   # one by one, so that an interrupt while starting still stops the ones already up
+            processes.append(subprocess.Popen(node_command(role, args, extra), env=os.environ.copy()))
         deadline = None if args.duration is None else time.monotonic() + args.duration
         while deadline is None or time.monotonic() < deadline:
             failed = [(role, p.returncode) for role, p in zip(roles, processes) if p.poll() is not None]
