@@ -114,7 +114,6 @@ def base_mode(mode: str) -> str:
     return _split_mode(mode)[0]
 
 
-
 def network_inputs(model, batch) -> np.ndarray:
     """Network inputs (N, F) float32 of a FeatureBatch: `model.inputs(batch)`, computed in three in-place passes.
 
