@@ -55,6 +55,21 @@ def test_layer1_sae_learns_to_reconstruct_and_ignores_masked_out_inputs():
     assert np.allclose(w, w_junk, atol=1e-6)
 
 
+
+def test_layer1_hand_written_gradient_matches_autograd_across_chunk_boundaries():
+    """The data term's cost and gradient (written out by hand to reuse buffers) equal autograd on the formula."""
+    rng = np.random.default_rng(4)
+    x = torch.as_tensor(rng.normal(size=(23, 30)))
+    s = torch.as_tensor(rng.random((23, 30)) * (rng.random((23, 30)) < 0.8))
+    w = torch.as_tensor(rng.normal(0, 0.3, (5, 30)), dtype=torch.float64).requires_grad_(True)
+    h = torch.sigmoid((x * s) @ w.T)
+    cost = 0.5 * (s * (h @ w - x) ** 2).sum() + 3.0 * torch.sqrt(h * h + 1e-5).sum()
+    cost.backward()
+    for chunk in (4, 7, 23, 100):          # 23 rows: several chunks with a short last one, and a single one
+        total, grad = sae.layer1_data_term(x, s, x * s, w.detach(), 3.0, chunk=chunk)
+        assert math.isclose(total, float(cost), rel_tol=1e-12)
+        assert torch.allclose(grad, w.grad, rtol=1e-10, atol=1e-12)
+
 def test_layer1_connectivity_keeps_units_inside_their_modality():
     x = low_rank_data()
     modes = np.repeat(np.arange(1, 5), 36)

@@ -95,6 +95,39 @@ def _chunks(n: int, size: int = CHUNK):
         yield slice(start, min(n, start + size))
 
 
+def layer1_data_term(x: torch.Tensor, scale_mask: torch.Tensor, scaled_x: torch.Tensor, weights: torch.Tensor,
+                     sparsity: float, chunk: int | None = None) -> tuple[float, torch.Tensor]:
+    """Cost and gradient in W of the layer-1 data terms: 0.5 sum s (h W - x)^2 + lambda sum sqrt(h^2 + eps),
+    h = sigmoid(x' W^T), with the tied decoder.
+
+    The gradient is written out by hand (h^T e + delta^T x', e = s (r - x)) and the (chunk, F) temporaries live in
+    two buffers that every chunk reuses: through autograd, each chunk allocated several fresh 66 MB arrays, and the
+    kernel's page faults on them took a third of the training time (session 7: 37 of 99 CPU minutes in sys).
+    """
+    chunk = CHUNK if chunk is None else chunk
+    n, f = x.shape
+    rows = min(chunk, n)
+    residual = torch.empty(rows, f, dtype=x.dtype)
+    weighted = torch.empty(rows, f, dtype=x.dtype)
+    pre = torch.empty(rows, weights.shape[0], dtype=x.dtype)
+    grad = torch.zeros_like(weights)
+    total = 0.0
+    for part in _chunks(n, chunk):
+        m = part.stop - part.start
+        xs = scaled_x[part]
+        r, e = residual[:m], weighted[:m]
+        h = torch.sigmoid_(torch.matmul(xs, weights.T, out=pre[:m]))
+        torch.matmul(h, weights, out=r)
+        r.sub_(x[part])                                    # r - x
+        torch.mul(r, scale_mask[part], out=e)              # e = s (r - x): dcost/dr
+        soft = torch.sqrt(h * h + reg.ACTIVATION_ABS_EPS)
+        dh = torch.matmul(e, weights.T).add_(h / soft, alpha=sparsity)
+        delta = dh.mul_(h * (1.0 - h))                     # dcost/d(pre-activation)
+        grad.addmm_(h.T, e).addmm_(delta.T, xs)            # decoder and encoder paths of the tied W
+        total += 0.5 * float(e.mul_(r).sum()) + sparsity * float(soft.sum())
+    return total, grad
+
+
 def train_layer1_sae(x: np.ndarray, scale_mask: np.ndarray, modes: np.ndarray, config: SAEConfig,
                      connectivity: np.ndarray | None = None,
                      progress: Callable[[], None] | None = None) -> np.ndarray:
@@ -119,18 +152,7 @@ def train_layer1_sae(x: np.ndarray, scale_mask: np.ndarray, modes: np.ndarray, c
     def closure() -> float:
         weights = w * conn if conn is not None else w
         wd = weights.to(dtype)
-        total = 0.0
-        # data terms chunk by chunk; gradients accumulate into w
-        grads = torch.zeros_like(wd)
-        wd_leaf = wd.detach().requires_grad_(True)
-        for part in _chunks(n):
-            h = torch.sigmoid(xst[part] @ wd_leaf.T)
-            r = h @ wd_leaf
-            cost = 0.5 * (st[part] * (r - xt[part]) ** 2).sum() \
-                + config.sparsity * torch.sqrt(h * h + reg.ACTIVATION_ABS_EPS).sum()
-            g, = torch.autograd.grad(cost, wd_leaf)
-            grads += g
-            total += float(cost.detach())
+        total, grads = layer1_data_term(xt, st, xst, wd.detach(), config.sparsity)
         penalty = n * config.weight_l1 * reg.smoothed_l1(weights.to(torch.float64))
         if config.group > 0:
             penalty = penalty + n * config.group * reg.multimodal_group_penalty(

@@ -88,17 +88,13 @@ def as_corners(corners) -> np.ndarray:
 
 def rectangle_params(corners) -> tuple[float, float, float, float, float]:
     """(cx, cy, angle, width, height) from corners; labelled quadrilaterals are averaged over opposite edges."""
-    p = as_corners(corners)
-    cx, cy = p.mean(axis=0)
-    closing = (p[1] - p[0]) + (p[2] - p[3])  # both edges along the closing direction
-    angle = math.atan2(closing[1], closing[0])
-    width = 0.5 * (np.linalg.norm(p[1] - p[0]) + np.linalg.norm(p[2] - p[3]))
-    height = 0.5 * (np.linalg.norm(p[2] - p[1]) + np.linalg.norm(p[3] - p[0]))
-    return float(cx), float(cy), float(angle), float(width), float(height)
+    centers, angles, widths, heights = rectangle_params_batch(as_corners(corners)[None])
+    return float(centers[0, 0]), float(centers[0, 1]), float(angles[0]), float(widths[0]), float(heights[0])
 
 
 def rectangle_params_batch(corners: np.ndarray) -> tuple[np.ndarray, ...]:
-    """Centres (N, 2), angles, widths, heights (N,) of (N, 4, 2) corners: `rectangle_params` for many at once."""
+    """Centres (N, 2), angles (closing direction, from both edges along it), widths (mean of the two closing edges),
+    heights (mean of the two plate edges), all (N,), of (N, 4, 2) corners."""
     p = np.asarray(corners, dtype=np.float64).reshape(-1, 4, 2)
     closing = (p[:, 1] - p[:, 0]) + (p[:, 2] - p[:, 3])
     angles = np.arctan2(closing[:, 1], closing[:, 0])
