@@ -99,6 +99,28 @@ def test_bag_source_one_process_per_node(suite_factory):
     assert 'deepgrasp run: stopped' in suite.log()
 
 
+
+@pytest.mark.parametrize('sigint', ['default', 'ignored'])
+def test_one_process_suite_stops_cleanly_on_ctrl_c_in_the_foreground_and_as_a_background_job(tmp_path, sigint):
+    """One-process `deepgrasp run`: Ctrl-C stops it with status 0 and nothing alarming in its output. Before the fix,
+    a background start (SIGINT ignored, so only rclpy's handler ran) died with an RCLError stack trace, and a
+    foreground stop sometimes printed 'The following exception was never retrieved' for callbacks cut short."""
+    domain = random_domain_id()
+    suite = NodeProcess(deepgrasp_command('run', '--source', 'none', '--no-fake-robot'), tmp_path / 'suite.log',
+                        env=loopback_environment(domain_id=domain), sigint=sigint)
+    try:
+        deadline = time.monotonic() + 120.0
+        while 'executor]: ready' not in suite.log() and time.monotonic() < deadline and suite.alive():
+            time.sleep(0.2)
+        assert 'executor]: ready' in suite.log(), suite.log()
+        time.sleep(1.0)   # spinning, timers running
+        assert suite.interrupt() == 0, suite.log()
+    finally:
+        suite.kill()
+    log = suite.log()
+    assert 'deepgrasp run: stopped' in log
+    assert 'Traceback' not in log and 'never retrieved' not in log, log
+
 @pytest.mark.slow  # the sim renders in the suite process: about a minute on two busy cores
 def test_sim_source_in_one_process(suite_factory):
     suite, domain = suite_factory('--robot', 'pr2', '--source', 'sim', '--no-fake-robot', '--rate', '15')

@@ -45,7 +45,9 @@ SUITE_NAMESPACE = 'deepgrasp'
 class NodeProcess:
     """A node (or `deepgrasp run`) in its own process, with its output in a log file for failure messages."""
 
-    def __init__(self, command: list[str], log_path: Path, env: dict | None = None):
+    def __init__(self, command: list[str], log_path: Path, env: dict | None = None, sigint: str = 'inherit'):
+        """sigint: 'inherit' (as this process has it), 'default' (a foreground start) or 'ignored' (a background job
+        of a shell, which starts those with SIGINT ignored)."""
         self.command = command
         self.log_path = log_path
         self._log = open(log_path, 'w', encoding='utf-8')
@@ -53,7 +55,10 @@ class NodeProcess:
         # line-buffered logs, so that a node killed at the end of a test still leaves its last lines in the file
         env.setdefault('RCUTILS_LOGGING_BUFFERED_STREAM', '1')
         env.setdefault('PYTHONUNBUFFERED', '1')
-        self.process = subprocess.Popen(command, stdout=self._log, stderr=subprocess.STDOUT,
+        dispositions = {'inherit': None, 'default': signal.SIG_DFL, 'ignored': signal.SIG_IGN}
+        disposition = dispositions[sigint]
+        preexec = None if disposition is None else (lambda: signal.signal(signal.SIGINT, disposition))
+        self.process = subprocess.Popen(command, stdout=self._log, stderr=subprocess.STDOUT, preexec_fn=preexec,
                                         env=env, cwd=REPO_ROOT, start_new_session=True)
 
     @property

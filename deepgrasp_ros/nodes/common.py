@@ -16,6 +16,7 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 import numpy as np
 from builtin_interfaces.msg import Time as TimeMsg
 from geometry_msgs.msg import Point32, PolygonStamped, PoseStamped
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
@@ -41,6 +42,11 @@ RESULT_QOS = QoSProfile(
 )
 
 # Debug images: reliable but not latched (a viewer started later does not need an old picture).
+# what rclpy raises when an entity is used on a context that Ctrl-C has just shut down
+RCLError = _rclpy.RCLError
+# how long a stopping node suite or node waits for its running callbacks (a detection can take seconds)
+STOP_CALLBACKS_S = 15.0
+
 DEBUG_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE)
 
 NODES_CONFIG = 'nodes.yaml'
@@ -413,6 +419,24 @@ def use_loopback_defaults() -> None:
     os.environ.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
 
 
+def wait_for_callbacks(executor, timeout_s: float = STOP_CALLBACKS_S) -> bool:
+    """Wait for the callbacks a MultiThreadedExecutor has handed to its threads, then fetch how they ended.
+
+    rclpy 7 (Jazzy) `Executor.shutdown` skips its own wait (it tests the shutdown flag it has just set), so nodes
+    destroyed right after it raced callbacks still running, and every callback that failed on the way out was printed
+    at exit as 'The following exception was never retrieved: ...' after a clean stop. A callback's error during
+    normal running is still raised by spin_once. True when all finished within timeout_s.
+    """
+    pending = list(getattr(executor, '_futures', ()))
+    deadline = time.monotonic() + timeout_s
+    while any(not task.done() for task in pending) and time.monotonic() < deadline:
+        time.sleep(0.02)
+    for task in pending:
+        if task.done():
+            task.exception()  # fetched: failures of callbacks cut short by the stop are expected
+    return all(task.done() for task in pending)
+
+
 def run_node(node_factory: Callable[..., Node], args: Iterable[str] | None = None, threads: int = 4) -> int:
     """Console-script main: init rclpy, build the node, spin a multi-threaded executor, exit cleanly on Ctrl-C.
 
@@ -424,7 +448,7 @@ def run_node(node_factory: Callable[..., Node], args: Iterable[str] | None = Non
 
     use_loopback_defaults()
     rclpy.init(args=list(sys.argv if args is None else args))
-    node = None
+    node = executor = None
     status = 0
     try:
         node = node_factory()
@@ -438,6 +462,10 @@ def run_node(node_factory: Callable[..., Node], args: Iterable[str] | None = Non
         status = 2
     finally:
         if node is not None:
+            node.stopping = True
+            if executor is not None:
+                executor.shutdown(timeout_sec=0.0)
+                wait_for_callbacks(executor)
             node.destroy_node()
         rclpy.try_shutdown()
     return status

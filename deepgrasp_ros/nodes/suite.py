@@ -121,15 +121,19 @@ def spin_suite(nodes: list, duration_s: float | None = None, threads: int | None
         executor.add_node(node)
     deadline = None if duration_s is None else time.monotonic() + duration_s
     try:
-        while deadline is None or time.monotonic() < deadline:
-            executor.spin_once(timeout_sec=0.2)
+        while (deadline is None or time.monotonic() < deadline) and executor.context.ok():
+            try:
+                executor.spin_once(timeout_sec=0.2)
+            except common.RCLError:
+                if executor.context.ok():
+                    raise
+                break  # rclpy's Ctrl-C handler shut the context down between two spins
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        for node in nodes:  # no new timer callbacks while the executor winds down
+        for node in nodes:  # callbacks still running return early instead of publishing or logging errors
             node.stopping = True
-            for timer in list(node.timers):
-                timer.cancel()
-        executor.shutdown(timeout_sec=15.0)  # let a running segmentation / detection finish before destroying
+        executor.shutdown(timeout_sec=0.0)
+        common.wait_for_callbacks(executor)  # a running segmentation / detection finishes
         for node in nodes:
             node.destroy_node()
