@@ -1,7 +1,9 @@
 """Fake camera sources, parameters from --params-file and -p, `deepgrasp record` and replaying the bag it wrote."""
 import json
+import re
 import subprocess
 import sys
+import time
 
 import cv2
 import numpy as np
@@ -135,6 +137,29 @@ def test_record_then_replay_the_bag(cornell_folder, tmp_path, processes):
     finally:
         probe.close()
 
+
+
+def test_record_stopped_by_ctrl_c_as_a_background_job_keeps_the_frames(cornell_folder, tmp_path, processes):
+    """A shell starts background jobs with SIGINT ignored, so only rclpy's handler sees Ctrl-C: `deepgrasp record`
+    then died with an ExternalShutdownException stack trace and kept nothing; it must stop, exit 0 and write the bag."""
+    camera = NodeProcess(node_command('deepgrasp_ros.nodes.fake_camera',
+                                      {'source': f'cornell:{cornell_folder}', 'rate': 10.0}),
+                         tmp_path / 'camera.log')
+    processes.append(camera)
+    bag = tmp_path / 'frames.bag'
+    recorder = NodeProcess(deepgrasp_command('record', '--out', str(bag), '--duration', '120', '--storage', 'mcap',
+                                             '--namespace', NAMESPACE, '--json', str(tmp_path / 'record.json')),
+                           tmp_path / 'record.log', sigint='ignored')
+    processes.append(recorder)
+    deadline = time.monotonic() + 90.0
+    while not re.search(r'recording: [1-9][0-9]*frame', recorder.log()) and time.monotonic() < deadline:
+        assert recorder.alive(), recorder.log()
+        time.sleep(0.2)
+    assert re.search(r'recording: [1-9][0-9]*frame', recorder.log()), recorder.log() + camera.log()
+    assert recorder.interrupt() == 0, recorder.log()
+    assert 'Traceback' not in recorder.log(), recorder.log()
+    report = json.loads((tmp_path / 'record.json').read_text())
+    assert report['frames'] >= 1 and report['seconds'] < 100 and bag.exists()
 
 def test_bad_command_lines_are_one_line_errors(tmp_path):
     env = loopback_environment()

@@ -80,6 +80,7 @@ def run(args) -> int:
         raise InputError(f'--out {out}: folder {out.parent} does not exist')
 
     import rclpy
+    from rclpy.executors import ExternalShutdownException
     from rclpy.node import Node
     from rclpy.serialization import deserialize_message
     from rosbags.rosbag2 import StoragePlugin, Writer
@@ -87,7 +88,7 @@ def run(args) -> int:
     from sensor_msgs.msg import CameraInfo, Image
     from tqdm import tqdm
 
-    from deepgrasp_ros.nodes.common import SENSOR_QOS, use_loopback_defaults
+    from deepgrasp_ros.nodes.common import SENSOR_QOS, RCLError, use_loopback_defaults
 
     use_loopback_defaults()
     typestore = get_typestore(Stores.ROS2_JAZZY)
@@ -120,8 +121,13 @@ def run(args) -> int:
             subscriptions = [node.create_subscription(types[name], topic, callback_for(name), SENSOR_QOS, raw=True)
                              for name, (topic, _) in TOPICS.items()]
             with tqdm(total=args.max_frames, unit='frame', desc='recording') as progress:
-                while time.monotonic() - started < args.duration:
-                    rclpy.spin_once(node, timeout_sec=0.05)
+                while time.monotonic() - started < args.duration and node.context.ok():
+                    try:
+                        rclpy.spin_once(node, timeout_sec=0.05)
+                    except (RCLError, ExternalShutdownException):
+                        if node.context.ok():
+                            raise
+                        break  # rclpy's Ctrl-C handler shut the context down between two spins
                     progress.update(recorder.written - progress.n)
                     if args.max_frames is not None and recorder.written >= args.max_frames:
                         break
@@ -134,8 +140,8 @@ def run(args) -> int:
     if recorder.written == 0:
         shutil.rmtree(staging, ignore_errors=True)
         raise InputError(f'no complete camera frame received on {namespace}/color/image_raw, depth/image_raw and '
-                         f'color/camera_info in {args.duration:g} s; is the camera (or deepgrasp run) running with '
-                         f'ROS_DOMAIN_ID={os.environ.get("ROS_DOMAIN_ID", "0")}?')
+                         f'color/camera_info in {time.monotonic() - started:.0f} s; is the camera (or deepgrasp run) '
+                         f'running with ROS_DOMAIN_ID={os.environ.get("ROS_DOMAIN_ID", "0")}?')
     os.replace(partial, out)
     staging.rmdir()
     summary = {'bag': str(out), 'storage': args.storage, 'frames': recorder.written,
