@@ -67,7 +67,7 @@ def test_layer1_hand_written_gradient_matches_autograd_across_chunk_boundaries()
     cost.backward()
     for chunk in (4, 7, 23, 100):          # 23 rows: several chunks with a short last one, and a single one
         total, grad = sae.layer1_data_term(x, s, x * s, w.detach(), 3.0, chunk=chunk)
-        assert math.isclose(total, float(cost), rel_tol=1e-12)
+        assert math.isclose(total, float(cost.detach()), rel_tol=1e-12)
         assert torch.allclose(grad, w.grad, rtol=1e-10, atol=1e-12)
 
 def test_layer1_connectivity_keeps_units_inside_their_modality():

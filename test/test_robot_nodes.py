@@ -142,6 +142,7 @@ def test_executor_grasps_through_topics_and_refuses_stale_poses():
 
         below = position.copy()
         below[2] = robot.definition.table_height - 0.1
+        now = graph.client_node.get_clock().now().nanoseconds * 1e-9   # fresh: the calls above can take seconds
         publisher.publish(_pose_msg(below, rotation, robot.base_frame, now))
         assert _wait_for(lambda: graph.executor_node._poses['pose'].pose.position.z < robot.definition.table_height)
         response = graph.call_execute()
