@@ -41,12 +41,12 @@ RESULT_QOS = QoSProfile(
     durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )
 
-# Debug images: reliable but not latched (a viewer started later does not need an old picture).
 # what rclpy raises when an entity is used on a context that Ctrl-C has just shut down
 RCLError = _rclpy.RCLError
 # how long a stopping node suite or node waits for its running callbacks (a detection can take seconds)
 STOP_CALLBACKS_S = 15.0
 
+# Debug images: reliable but not latched (a viewer started later does not need an old picture).
 DEBUG_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE)
 
 NODES_CONFIG = 'nodes.yaml'
