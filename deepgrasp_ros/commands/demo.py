@@ -440,8 +440,13 @@ class GraphDemo:
 
     def close(self) -> None:
         import rclpy
+        from deepgrasp_ros.nodes.common import wait_for_callbacks
+
+        for node in self.nodes:
+            node.stopping = True
         self.executor.shutdown(timeout_sec=10.0)
         self.thread.join(timeout=10.0)
+        wait_for_callbacks(self.executor)  # rclpy's shutdown does not wait for the callbacks in its thread pool
         for node in self.nodes + [self.client]:
             node.destroy_node()
         rclpy.try_shutdown(context=self.context)
