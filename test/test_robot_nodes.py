@@ -165,3 +165,14 @@ def test_executor_grasps_through_topics_and_refuses_stale_poses():
     finally:
         graph.close()
         world.close()
+
+
+def test_gripper_counts_as_settled_only_once_it_has_acted_on_the_command():
+    """A robot slow to take a close command in shows the open width standing still: that is not 'closed on the
+    object' (lifting then left the object behind on a busy machine)."""
+    from deepgrasp_ros.nodes.arm_executor import gripper_responded
+    assert not gripper_responded(0.08, 0.08, 0.0)      # close commanded, fingers not moved yet
+    assert gripper_responded(0.08, 0.052, 0.0)         # stopped on a 5 cm object
+    assert gripper_responded(0.08, 0.0, 0.0)           # closed fully
+    assert gripper_responded(0.08, 0.0805, 0.08)       # open commanded, already open
+    assert gripper_responded(None, 0.08, 0.0)          # no state before the command: nothing to compare with

@@ -36,7 +36,19 @@ from deepgrasp_ros.errors import InputError
 from deepgrasp_ros.nodes import common
 
 GRIPPER_SETTLE_S = 0.1   # the width must stay put over joint states this far apart (robot time)
+GRIPPER_STILL_M = 2e-4   # ... by less than this
+GRIPPER_MOVED_M = 1e-3   # a width this close to the goal, or this far from where it started, shows the command acted
+
 COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
+
+
+def gripper_responded(start_width: float | None, width: float, goal_width: float) -> bool:
+    """Whether a gripper standing still at `width` has acted on the command to `goal_width` given at
+    `start_width`: it is at the goal, or it moved and stopped (on the object, or at its own limit)."""
+    if start_width is None or abs(width - goal_width) < GRIPPER_MOVED_M:
+        return True
+    return abs(width - start_width) > GRIPPER_MOVED_M
+
 
 PARAMETERS = {
     'robot': 'robot profile (config/robots.yaml): arm model, gripper setting, servoing, extrinsic',
@@ -153,10 +165,13 @@ class RosArm:
         point.time_from_start = Duration(sec=0, nanosec=500_000_000)
         msg.points = [point]
         sent_s = node.now_s()
+        start_width = node.gripper_state()
         node.gripper_publisher.publish(msg)
         # The fingers have arrived (or stopped on the object) when the width stops changing between two joint
         # states stamped at least GRIPPER_SETTLE_S apart, both taken after the command: polling the latest value
         # would read one stale message twice when the robot is slow to publish (a busy machine) and lift early.
+        # And only once they have moved (or were already there): a robot slow to take the command in shows the
+        # old width standing still, and lifting then left the object on the table (a busy machine, again).
         deadline = time.monotonic() + node.settings['gripper_timeout']
         previous = None
         while time.monotonic() < deadline:
@@ -167,9 +182,12 @@ class RosArm:
             if previous is None:
                 previous = sample
             elif sample[0] - previous[0] >= GRIPPER_SETTLE_S:
-                if abs(sample[1] - previous[1]) < 2e-4:
+                if abs(sample[1] - previous[1]) < GRIPPER_STILL_M and gripper_responded(start_width, sample[1],
+                                                                                        width_m):
                     return True
                 previous = sample
+        node.get_logger().warning(f'gripper: no settled width after the command to {width_m * 100:.1f} cm within '
+                                  f'{node.settings["gripper_timeout"]:g} s (gripper_timeout); going on')
         return node.gripper_state() is not None
 
     def hand_image(self):
