@@ -85,13 +85,9 @@ class Graph:
 
     def close(self):
         # let a running callback (a grasp takes seconds) finish before the nodes go: with 5 s the spin thread
-        # sometimes still ran and touched a destroyed guard condition (a thread-exception warning in CI); rclpy's
-        # shutdown does not wait for the callbacks in its thread pool, wait_for_callbacks does
-        self.executor.shutdown(timeout_sec=30.0)
-        self.thread.join(timeout=30.0)
-        common.wait_for_callbacks(self.executor, 30.0)
-        for node in (self.fake, self.executor_node, self.client_node):
-            node.destroy_node()
+        # sometimes still ran and touched a destroyed guard condition (a thread-exception warning in CI)
+        common.stop_nodes(self.executor, [self.fake, self.executor_node, self.client_node], spin_thread=self.thread,
+                          timeout_s=30.0)
         rclpy.try_shutdown(context=self.context)
 
 

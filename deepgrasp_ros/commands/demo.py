@@ -440,15 +440,9 @@ class GraphDemo:
 
     def close(self) -> None:
         import rclpy
-        from deepgrasp_ros.nodes.common import wait_for_callbacks
+        from deepgrasp_ros.nodes.common import stop_nodes
 
-        for node in self.nodes:
-            node.stopping = True
-        self.executor.shutdown(timeout_sec=10.0)
-        self.thread.join(timeout=10.0)
-        wait_for_callbacks(self.executor)  # rclpy's shutdown does not wait for the callbacks in its thread pool
-        for node in self.nodes + [self.client]:
-            node.destroy_node()
+        stop_nodes(self.executor, self.nodes + [self.client], spin_thread=self.thread, timeout_s=10.0)
         rclpy.try_shutdown(context=self.context)
 
 

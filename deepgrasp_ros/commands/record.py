@@ -80,7 +80,6 @@ def run(args) -> int:
         raise InputError(f'--out {out}: folder {out.parent} does not exist')
 
     import rclpy
-    from rclpy.executors import ExternalShutdownException
     from rclpy.node import Node
     from rclpy.serialization import deserialize_message
     from rosbags.rosbag2 import StoragePlugin, Writer
@@ -88,7 +87,7 @@ def run(args) -> int:
     from sensor_msgs.msg import CameraInfo, Image
     from tqdm import tqdm
 
-    from deepgrasp_ros.nodes.common import SENSOR_QOS, RCLError, use_loopback_defaults
+    from deepgrasp_ros.nodes.common import SENSOR_QOS, spin_once_until_shut, use_loopback_defaults
 
     use_loopback_defaults()
     typestore = get_typestore(Stores.ROS2_JAZZY)
@@ -121,13 +120,8 @@ def run(args) -> int:
             subscriptions = [node.create_subscription(types[name], topic, callback_for(name), SENSOR_QOS, raw=True)
                              for name, (topic, _) in TOPICS.items()]
             with tqdm(total=args.max_frames, unit='frame', desc='recording') as progress:
-                while time.monotonic() - started < args.duration and node.context.ok():
-                    try:
-                        rclpy.spin_once(node, timeout_sec=0.05)
-                    except (RCLError, ExternalShutdownException):
-                        if node.context.ok():
-                            raise
-                        break  # rclpy's Ctrl-C handler shut the context down between two spins
+                while time.monotonic() - started < args.duration and \
+                        spin_once_until_shut(lambda: rclpy.spin_once(node, timeout_sec=0.05), node.context):
                     progress.update(recorder.written - progress.n)
                     if args.max_frames is not None and recorder.written >= args.max_frames:
                         break

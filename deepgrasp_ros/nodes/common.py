@@ -16,6 +16,7 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 import numpy as np
 from builtin_interfaces.msg import Time as TimeMsg
 from geometry_msgs.msg import Point32, PolygonStamped, PoseStamped
+from rclpy.executors import ExternalShutdownException
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -437,6 +438,35 @@ def wait_for_callbacks(executor, timeout_s: float = STOP_CALLBACKS_S) -> bool:
     return all(task.done() for task in pending)
 
 
+def stop_nodes(executor, nodes: Sequence[Node], spin_thread=None, timeout_s: float = STOP_CALLBACKS_S) -> None:
+    """Stop an executor and destroy its nodes without racing their callbacks: the nodes' callbacks still running
+    return early (`stopping`), the executor hands out no more, the spin thread ends, the handed-out ones finish
+    (wait_for_callbacks), then the nodes go."""
+    for node in nodes:
+        node.stopping = True
+    executor.shutdown(timeout_sec=0.0)   # rclpy 7 does not wait here whatever the timeout: wait_for_callbacks does
+    if spin_thread is not None:
+        spin_thread.join(timeout=timeout_s)
+    wait_for_callbacks(executor, timeout_s)
+    for node in nodes:
+        node.destroy_node()
+
+
+def spin_once_until_shut(spin_once: Callable[[], None], context) -> bool:
+    """One spin; False (instead of an RCLError or ExternalShutdownException stack trace) once rclpy's Ctrl-C handler
+    has shut `context` down, before the spin or during it: with SIGINT ignored (a shell's background job) that
+    handler is all that sees the interrupt."""
+    if not context.ok():
+        return False
+    try:
+        spin_once()
+    except (RCLError, ExternalShutdownException):
+        if context.ok():
+            raise
+        return False
+    return True
+
+
 def run_node(node_factory: Callable[..., Node], args: Iterable[str] | None = None, threads: int = 4) -> int:
     """Console-script main: init rclpy, build the node, spin a multi-threaded executor, exit cleanly on Ctrl-C.
 
@@ -444,7 +474,7 @@ def run_node(node_factory: Callable[..., Node], args: Iterable[str] | None = Non
     line with exit status 2 instead of a stack trace.
     """
     import rclpy
-    from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+    from rclpy.executors import MultiThreadedExecutor
 
     use_loopback_defaults()
     rclpy.init(args=list(sys.argv if args is None else args))
@@ -461,11 +491,9 @@ def run_node(node_factory: Callable[..., Node], args: Iterable[str] | None = Non
         print(f'{getattr(node_factory, "__name__", "node")}: error: {error}', file=sys.stderr)
         status = 2
     finally:
-        if node is not None:
-            node.stopping = True
-            if executor is not None:
-                executor.shutdown(timeout_sec=0.0)
-                wait_for_callbacks(executor)
+        if executor is not None:
+            stop_nodes(executor, [node])
+        elif node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
     return status

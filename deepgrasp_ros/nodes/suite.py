@@ -114,26 +114,17 @@ def build_suite(robot: str = 'baxter_wide', source: str = 'sim', namespace: str 
 
 def spin_suite(nodes: list, duration_s: float | None = None, threads: int | None = None, context=None) -> None:
     """Spin all nodes in one multi-threaded executor until Ctrl-C, shutdown, or `duration_s` has passed."""
-    from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+    from rclpy.executors import MultiThreadedExecutor
 
     executor = MultiThreadedExecutor(num_threads=threads or max(4, 2 * len(nodes)), context=context)
     for node in nodes:
         executor.add_node(node)
     deadline = None if duration_s is None else time.monotonic() + duration_s
     try:
-        while (deadline is None or time.monotonic() < deadline) and executor.context.ok():
-            try:
-                executor.spin_once(timeout_sec=0.2)
-            except common.RCLError:
-                if executor.context.ok():
-                    raise
-                break  # rclpy's Ctrl-C handler shut the context down between two spins
-    except (KeyboardInterrupt, ExternalShutdownException):
+        while (deadline is None or time.monotonic() < deadline) and \
+                common.spin_once_until_shut(lambda: executor.spin_once(timeout_sec=0.2), executor.context):
+            pass
+    except KeyboardInterrupt:
         pass
     finally:
-        for node in nodes:  # callbacks still running return early instead of publishing or logging errors
-            node.stopping = True
-        executor.shutdown(timeout_sec=0.0)
-        common.wait_for_callbacks(executor)  # a running segmentation / detection finishes
-        for node in nodes:
-            node.destroy_node()
+        common.stop_nodes(executor, nodes)  # a running segmentation / detection finishes first
