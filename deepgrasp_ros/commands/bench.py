@@ -34,6 +34,7 @@ def register(subparsers) -> None:
     parser.add_argument('--threads', type=int, default=1, metavar='T',
                         help='torch threads (default 1: on a shared, busy CPU two threads made every path several '
                              'times slower; 0 = torch\'s choice)')
+    parser.add_argument('--no-progress', action='store_true', help='no progress bar (for logs and scripts)')
     parser.set_defaults(func=run)
 
 
@@ -60,7 +61,7 @@ def run(args) -> int:
     machine_before = machine_description()
     timings = []
     warmed = False
-    for frame in tqdm(frames, total=args.images, desc='bench', unit='image'):
+    for frame in tqdm(frames, total=args.images, desc='bench', unit='image', disable=args.no_progress):
         if not warmed:  # first call pays torch's and the caches' start-up; not part of any path's cost
             detector.detect(frame.color, frame.depth, mask=frame.mask)
             warmed = True
