@@ -5,6 +5,14 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 PYTHON=${PYTHON:-python3}
 if [ ! -x .venv/bin/python ]; then
+  # a fresh .venv (torch, ROS 2 wheels, pybullet, pinocchio) takes about 2.7 GB: say so before pip fails half-way
+  NEED_KB=$(( ${DEEPGRASP_INSTALL_NEED_MB:-3072} * 1024 ))
+  FREE_KB=$(df -Pk . | awk 'NR == 2 {print $4}')
+  if [ -n "$FREE_KB" ] && [ "$FREE_KB" -lt "$NEED_KB" ]; then
+    echo "scripts/install.sh: only $((FREE_KB / 1024)) MB free on the disk of $(pwd); the virtual environment" \
+         "needs about $((NEED_KB / 1024)) MB: free some space (or clone elsewhere) and run it again" >&2
+    exit 1
+  fi
   "$PYTHON" -m venv .venv
 fi
 .venv/bin/python -m pip install --quiet --upgrade pip
