@@ -127,3 +127,19 @@ def test_render_from_pose_uses_the_given_camera(scene):
     coarse = frame.labels[::2, ::2] > 0
     overlap = np.logical_and(coarse, small.labels > 0).sum() / max(1, np.logical_or(coarse, small.labels > 0).sum())
     assert overlap > 0.6
+
+
+def test_starting_worlds_prints_nothing_of_pybullets_own(tmp_path):
+    """pybullet's C code prints 'pybullet build time' on import and 'argv[0]=' on every connect; a CLI's output
+    (tables, JSON piped to a file) must not carry them. A fresh process, so that the import happens in it."""
+    import subprocess
+    import sys
+
+    code = ('from deepgrasp_ros.sim.world import SimWorld\n'
+            'for seed in (1, 2):\n'
+            '    SimWorld(seed=seed, objects="train").close()\n'
+            'print("done")\n')
+    done = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout == 'done\n'
+    assert 'pybullet build time' not in done.stderr

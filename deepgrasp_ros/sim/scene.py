@@ -4,8 +4,10 @@ World frame: z up, the table top is the plane z = TABLE_HEIGHT_M, the scene is c
 """
 from __future__ import annotations
 
+import contextlib
 import math
 import os
+import sys
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -41,11 +43,33 @@ class PlacedObject:
                 'orientation_xyzw': [float(x) for x in self.orientation_xyzw], 'label': int(self.label)}
 
 
+@contextlib.contextmanager
+def _c_output_silenced(*fds: int):
+    """The file descriptors `fds` point at /dev/null inside the block. pybullet's C code prints 'pybullet build
+    time ...' to stderr on import and 'argv[0]=' to stdout on every connect, into every CLI's output; Python
+    exceptions still come through (they are raised, not printed, inside the block)."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    saved = [os.dup(fd) for fd in fds]
+    try:
+        for fd in fds:
+            os.dup2(devnull, fd)
+        yield
+    finally:
+        for fd, copy in zip(fds, saved):
+            os.dup2(copy, fd)
+            os.close(copy)
+        os.close(devnull)
+
+
 def connect():
     """A private pybullet DIRECT client (several worlds can live in one process)."""
-    import pybullet
-    from pybullet_utils import bullet_client
-    return bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
+    with _c_output_silenced(1, 2):
+        import pybullet
+        from pybullet_utils import bullet_client
+    with _c_output_silenced(1):
+        return bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
 
 
 def reset_world(client) -> tuple[int, int]:
