@@ -210,7 +210,9 @@ def run(args) -> int:
         print(f'grasp check: {verdict} after {check["checked"]} checked; rejected before it: {rejected}')
     print(f'{result.candidates} candidates ({result.mode}, profile {result.profile}, object '
           f'{payload["object_area_px"]} px, segmentation {result.segmentation_method or "given mask"})')
-    print('timing ms: ' + ', '.join(f'{k} {v:.0f}' for k, v in payload['timing_ms'].items()))
+    print('timing ms (the first frame of this process, so with one-off costs such as the networks\' per-window '
+          'weights; `deepgrasp bench` times warm frames): '
+          + ', '.join(f'{k} {v:.0f}' for k, v in payload['timing_ms'].items()))
     if args.draw:
         write_rgb(args.draw, draw_detection(color, result))
         print(f'annotated frame: {args.draw}')

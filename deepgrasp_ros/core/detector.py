@@ -456,6 +456,9 @@ class GraspDetector:
         self.seed = int(seed)
         self.segmentation_params = dict(segmentation_params or {})
         self._scorer: WindowScorer | None = None     # made on first use (`_window_scorer`)
+        # the segmentation's imports (scipy.ndimage, ~1 s) are paid here, at load time, and not by the first
+        # frame's 'segmentation' timing or a node's first service call
+        import deepgrasp_ros.core.segmentation  # noqa: F401
         if model is None and base_mode(self.mode) != 'chance':
             raise InputError(f'detection mode {self.mode!r} needs a model; only mode "chance" runs without one')
 

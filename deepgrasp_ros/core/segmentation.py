@@ -563,16 +563,23 @@ def _grow_by_color(seeds: np.ndarray, color, reference_color, p, departure: np.n
     return grown
 
 
+def _channel_sum(image: np.ndarray) -> np.ndarray:
+    """(H, W, 3) -> (H, W): the three channels added in order, the same values as .sum(axis=2) at a fifth of its
+    cost (numpy's reduction over a length-3 last axis is slow)."""
+    return image[..., 0] + image[..., 1] + image[..., 2]
+
+
 def _color_difference(color, background_color, p) -> np.ndarray:
-    return np.abs(color.astype(np.int16) - background_color.astype(np.int16)).sum(axis=2).astype(np.float32)
+    return _channel_sum(np.abs(color.astype(np.int16) - background_color.astype(np.int16))).astype(np.float32)
 
 
 def _shadow_like(color, background_color) -> np.ndarray:
     """Pixels that are a darker copy of the background (same chromaticity, 25..95 % of its brightness)."""
     c = color.astype(np.float32) + 1.0
     b = background_color.astype(np.float32) + 1.0
-    ratio = c.sum(axis=2) / b.sum(axis=2)
-    chroma = np.abs(c / c.sum(axis=2, keepdims=True) - b / b.sum(axis=2, keepdims=True)).sum(axis=2)
+    c_sum, b_sum = _channel_sum(c), _channel_sum(b)
+    ratio = c_sum / b_sum
+    chroma = _channel_sum(np.abs(c / c_sum[..., None] - b / b_sum[..., None]))
     return (ratio > 0.25) & (ratio < 0.95) & (chroma < 0.05)
 
 
@@ -626,7 +633,7 @@ def _plane_foreground(depth, intrinsics, p, color=None):
         if color is not None:
             typical = np.median(color[table & ~not_table], axis=0) if (table & ~not_table).any() else None
             if typical is not None:
-                atypical = np.abs(color.astype(np.float32) - typical).sum(axis=2) > p['color_threshold']
+                atypical = _channel_sum(np.abs(color.astype(np.float32) - typical)) > p['color_threshold']
                 not_table |= dilate(atypical, 2)
         # The smooth surface still leaves local offsets of a few mm on real tables: measure the rise against the
         # bare table right around each place (Gaussian-weighted)...
