@@ -132,6 +132,57 @@ def test_results_do_not_depend_on_how_candidates_are_batched(scene, model, monke
     np.testing.assert_allclose(runs[0]['cascade'].scores, np.sort(second)[::-1], rtol=1e-4, atol=2e-4)
 
 
+def _feature_threads():
+    import threading
+
+    return [t for t in threading.enumerate() if t.name == 'deepgrasp-features']
+
+
+def test_the_feature_thread_gives_the_same_results_as_one_thread(scene, model):
+    """Canvases and resized boxes built in a second thread (the default) or in the caller's: identical rankings,
+    scores and candidate counts, for every mode and the heatmap; no thread is left behind."""
+    color, depth, mask = scene
+    modes = ('cascade', 'exhaustive', 'single_small', 'chance', 'cascade_voted')
+    runs = [GraspDetector(model, 'dataset', top_t=30, feature_thread=thread).detect_modes(
+        color, depth, modes, mask=mask, top_k=10, heatmap=True) for thread in (True, False)]
+    assert GraspDetector(model, 'dataset').feature_thread
+    for mode in modes:
+        threaded, serial = runs[0][mode], runs[1][mode]
+        assert threaded.candidates == serial.candidates > 0
+        np.testing.assert_array_equal(np.stack(threaded.rectangles), np.stack(serial.rectangles))
+        np.testing.assert_array_equal(threaded.scores, serial.scores)
+        for key in ('angle_index', 'score'):
+            np.testing.assert_array_equal(threaded.heatmap[key], serial.heatmap[key])
+    assert not _feature_threads()
+
+
+def test_an_error_on_either_side_of_the_feature_thread_reaches_the_caller_and_stops_it(scene, model, monkeypatch):
+    """An error while building an angle (the thread's side) or while scoring (the caller's side) is raised by
+    detect, and the feature thread ends instead of waiting forever to hand over its next angle."""
+    import deepgrasp_ros.core.detector as detector_module
+
+    color, depth, mask = scene
+    real = detector_module.iterate_candidates
+
+    def failing_after_one(*args, **kwargs):
+        iterator = real(*args, **kwargs)
+        yield next(iterator)
+        raise MemoryError('canvas of angle 2')
+
+    monkeypatch.setattr(detector_module, 'iterate_candidates', failing_after_one)
+    with pytest.raises(MemoryError, match='canvas of angle 2'):
+        GraspDetector(model, 'dataset').detect(color, depth, mask=mask)
+    assert not _feature_threads()
+    monkeypatch.setattr(detector_module, 'iterate_candidates', real)
+
+    detector = GraspDetector(model, 'dataset')
+    monkeypatch.setattr(detector_module, 'BATCH_ROWS', 1)     # score every block at once: the thread runs ahead
+    monkeypatch.setattr(WindowScorer, 'logits', lambda *args: (_ for _ in ()).throw(RuntimeError('scoring')))
+    with pytest.raises(RuntimeError, match='scoring'):
+        detector.detect(color, depth, mask=mask)
+    assert not _feature_threads()
+
+
 def test_top_pool_admits_exactly_the_rows_it_keeps():
     """`entering` names the rows that `add` keeps, so the cascade can score just those with the large network."""
     from deepgrasp_ros.core.detector import _TopPool

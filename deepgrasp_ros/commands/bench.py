@@ -34,6 +34,9 @@ def register(subparsers) -> None:
     parser.add_argument('--threads', type=int, default=1, metavar='T',
                         help='torch threads (default 1: on a shared, busy CPU two threads made every path several '
                              'times slower; 0 = torch\'s choice)')
+    parser.add_argument('--no-feature-thread', action='store_true',
+                        help='build canvases and resized boxes in the scoring thread instead of a second thread '
+                             '(the detector\'s default overlaps them with the scoring; same results)')
     parser.add_argument('--no-progress', action='store_true', help='no progress bar (for logs and scripts)')
     parser.set_defaults(func=run)
 
@@ -56,7 +59,8 @@ def run(args) -> int:
         raise InputError(f'--threads must be 0 (torch\'s choice) or positive, got {args.threads}')
     if args.threads > 0:
         torch.set_num_threads(args.threads)
-    detector = GraspDetector(load_model(args.model), profile=args.profile)
+    detector = GraspDetector(load_model(args.model), profile=args.profile,
+                             feature_thread=not args.no_feature_thread)
     frames = dataset_frames(args.data, args.images) if args.data else sim_frames(args.images, seed=args.seed)
     machine_before = machine_description()
     timings = []
@@ -71,6 +75,7 @@ def run(args) -> int:
     summary = summarize(timings)
     machine = machine_description()
     machine['load_average_before'] = machine_before['load_average']
+    machine['feature_thread'] = detector.feature_thread
     payload = dict(summary, machine=machine, model=str(args.model), profile=args.profile,
                    source=args.data or f'simulator seed {args.seed}', per_image=[t.to_dict() for t in timings])
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
@@ -91,6 +96,8 @@ def run(args) -> int:
     print(f'process CPU ms per image (all threads; robust to other load): naive {cpu["naive"]:.0f}, exhaustive '
           f'{cpu["exhaustive"]:.0f}, cascade {cpu["cascade"]:.0f}')
     print(f'machine: {machine["cpu"]}, {machine["usable_cores"]} usable cores, torch {machine["torch"]} with '
-          f'{machine["torch_threads"]} threads, load average {machine["load_average"]}')
+          f'{machine["torch_threads"]} threads, '
+          f'{"a second thread" if detector.feature_thread else "no second thread"} for canvases and box resizing, '
+          f'load average {machine["load_average"]}')
     print(f'json: {args.json}')
     return 0

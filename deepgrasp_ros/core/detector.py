@@ -53,8 +53,9 @@ class DetectionResult:
     """Best-first rectangles ((4, 2) corners, rectangles.py order) with their scores, and how they were found.
 
     mask: the object blob searched (bool (H, W)); timing_ms: per stage ('segmentation', 'prepare', 'features',
-    'whitening', 'small', 'large', 'total'); candidates: how many rectangles were scored; heatmap (optional): per
-    candidate angle index, plate centres and first-pass score, for the paper's Fig. 9 style picture.
+    'whitening', 'small', 'large', 'total'; with the detector's feature thread, 'features' runs alongside the
+    others, so the stages add up to more than 'total'); candidates: how many rectangles were scored; heatmap
+    (optional): per candidate angle index, plate centres and first-pass score, for the paper's Fig. 9 picture.
     """
 
     rectangles: list[np.ndarray]
@@ -361,6 +362,70 @@ def _chunks(boxes, size: int):
         yield chunk
 
 
+def _searched_angles(frame, region, profile, resize: bool, timing: dict, thread: bool):
+    """Per angle of the search: (AngleCandidates, the ResizedBoxes of each of its blocks, or None without `resize`).
+
+    With `thread`, a second thread builds them (the rotated canvas, the enumeration and every box's resize: about
+    half of a cascade's time) one angle ahead while the caller scores the previous angle's boxes; numpy and torch
+    release the GIL in their array work, so two cores overlap the two halves. The angles come in the same order
+    either way, so the results are the same. 'features' then times the thread's resizing, which overlaps the other
+    stages.
+    """
+    from deepgrasp_ros.core.features import ResizedBoxes
+
+    def angles():
+        for angle in iterate_candidates(frame, region, profile):
+            resized = None
+            if resize and angle.count:
+                t0 = time.perf_counter()
+                resized = [ResizedBoxes(*block.resized(angle.canvas)) for block in angle.boxes]
+                timing['features'] += (time.perf_counter() - t0) * 1e3
+            yield angle, resized
+
+    if not thread:
+        yield from angles()
+        return
+    import queue
+    import threading
+
+    handoff: queue.Queue = queue.Queue(maxsize=2)     # at most two angles' boxes wait (bounded memory)
+    stop = threading.Event()
+    done = object()
+
+    def offer(item) -> bool:
+        """Hand one item over; False once the caller has stopped listening (it raised or closed the search)."""
+        while not stop.is_set():
+            try:
+                handoff.put(item, timeout=0.05)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def produce():
+        try:
+            for item in angles():
+                if not offer(item):
+                    return
+            offer(done)
+        except BaseException as error:   # handed to the caller, raised there
+            offer(error)
+
+    worker = threading.Thread(target=produce, name='deepgrasp-features', daemon=True)
+    worker.start()
+    try:
+        while True:
+            item = handoff.get()
+            if item is done:
+                return
+            if isinstance(item, BaseException):
+                raise item
+            yield item
+    finally:
+        stop.set()
+        worker.join()
+
+
 def _heat_add(heat: dict, angle_index: np.ndarray, corners: np.ndarray, scores: np.ndarray) -> None:
     """Append scored candidates to the per-angle heatmap: their angle, plate midpoints and first-pass score."""
     heat['angle_index'].append(angle_index)
@@ -439,12 +504,14 @@ class GraspDetector:
     config/detector.yaml or a `SearchProfile`; mode: see the module docstring; top_t: the cascade's T (default the
     profile's, 100); seed: for the 'chance' mode; grasp_check: run the depth-only grasp check after the ranking
     (None: the profile's `grasp_check`); gripper: its `grasp_check.GripperGeometry` (None: from the profile's
-    opening_m, or the generic label gripper).
+    opening_m, or the generic label gripper); feature_thread: build the next angle's canvas and resized boxes in a
+    second thread while this one scores (`_searched_angles`; the same results, about 1.2x faster with one torch
+    thread on two cores; False: everything in the calling thread).
     """
 
     def __init__(self, model, profile: str | SearchProfile = 'dataset', mode: str = 'cascade',
                  top_t: int | None = None, seed: int = 0, segmentation_params: dict | None = None,
-                 grasp_check: bool | None = None, gripper=None):
+                 grasp_check: bool | None = None, gripper=None, feature_thread: bool = True):
         self.model = model
         self.profile = load_profile(profile) if isinstance(profile, str) else profile
         self.mode = _canonical_mode(mode)
@@ -456,6 +523,7 @@ class GraspDetector:
         self.seed = int(seed)
         self.segmentation_params = dict(segmentation_params or {})
         self._scorer: WindowScorer | None = None     # made on first use (`_window_scorer`)
+        self.feature_thread = bool(feature_thread)
         # the segmentation's imports (scipy.ndimage, ~1 s) are paid here, at load time, and not by the first
         # frame's 'segmentation' timing or a node's first service call
         import deepgrasp_ros.core.segmentation  # noqa: F401
@@ -605,7 +673,8 @@ class GraspDetector:
             corners = np.concatenate([c for _, c, _ in members])
             consume(scores, corners, np.concatenate([np.full(len(c), a) for _, c, a in members]))
 
-        for angle in iterate_candidates(frame, region, profile):
+        for angle, resized_blocks in _searched_angles(frame, region, profile, scorer is not None, timing,
+                                                      self.feature_thread):
             count = angle.count
             total += count
             if count == 0:
@@ -617,10 +686,7 @@ class GraspDetector:
                 if heat is not None and not nets:
                     _heat_add(heat, np.full(count, angle.angle_index), corners, chance)
             if scorer is not None:
-                for block in angle.boxes:
-                    t0 = time.perf_counter()
-                    resized = ResizedBoxes(*block.resized(angle.canvas))
-                    timing['features'] += (time.perf_counter() - t0) * 1e3
+                for block, resized in zip(angle.boxes, resized_blocks):
                     window = resized.window
                     pending.setdefault(window, []).append((resized, block.corners, angle.angle_index))
                     pending_boxes[window] = pending_boxes.get(window, 0) + len(block)
