@@ -25,6 +25,7 @@ are kept for the second stage.
 """
 from __future__ import annotations
 
+import contextlib
 import time
 from dataclasses import dataclass, field
 
@@ -673,44 +674,46 @@ class GraspDetector:
             corners = np.concatenate([c for _, c, _ in members])
             consume(scores, corners, np.concatenate([np.full(len(c), a) for _, c, a in members]))
 
-        for angle, resized_blocks in _searched_angles(frame, region, profile, scorer is not None, timing,
-                                                      self.feature_thread):
-            count = angle.count
-            total += count
-            if count == 0:
-                continue
-            if 'chance' in pools:   # one draw per angle in search order (what per-chunk draws concatenate to)
-                corners = np.concatenate([b.corners for b in angle.boxes])
-                chance = rng.random(count).astype(np.float32)
-                pools['chance'].add(chance, corners)
-                if heat is not None and not nets:
-                    _heat_add(heat, np.full(count, angle.angle_index), corners, chance)
-            if scorer is not None:
-                for block, resized in zip(angle.boxes, resized_blocks):
-                    window = resized.window
-                    pending.setdefault(window, []).append((resized, block.corners, angle.angle_index))
-                    pending_boxes[window] = pending_boxes.get(window, 0) + len(block)
-                    pending_rows[0] += len(block) * window[2]
-                    if pending_boxes[window] * window[2] >= BATCH_ROWS:
-                        flush(window)
-                    elif pending_rows[0] > PENDING_ROWS:   # bound the memory
-                        flush(max(pending_boxes, key=lambda w: pending_boxes[w] * w[2]))
-            elif need_features:
-                for chunk in _chunks(angle.boxes, CHUNK):
-                    corners = np.concatenate([b.corners for b in chunk])
-                    t0 = time.perf_counter()
-                    batch = FeatureBatch.concatenate([b.features(angle.canvas) for b in chunk])
-                    t1 = time.perf_counter()
-                    inputs = network_inputs(self.model, batch)
-                    del batch
-                    timing['features'] += (t1 - t0) * 1e3
-                    timing['whitening'] += (time.perf_counter() - t1) * 1e3
-                    scores = {}
-                    for net in nets:
+        # closed explicitly, so that the feature thread stops at once when scoring raises
+        with contextlib.closing(_searched_angles(frame, region, profile, scorer is not None, timing,
+                                                 self.feature_thread)) as searched:
+            for angle, resized_blocks in searched:
+                count = angle.count
+                total += count
+                if count == 0:
+                    continue
+                if 'chance' in pools:   # one draw per angle in search order (what per-chunk draws concatenate to)
+                    corners = np.concatenate([b.corners for b in angle.boxes])
+                    chance = rng.random(count).astype(np.float32)
+                    pools['chance'].add(chance, corners)
+                    if heat is not None and not nets:
+                        _heat_add(heat, np.full(count, angle.angle_index), corners, chance)
+                if scorer is not None:
+                    for block, resized in zip(angle.boxes, resized_blocks):
+                        window = resized.window
+                        pending.setdefault(window, []).append((resized, block.corners, angle.angle_index))
+                        pending_boxes[window] = pending_boxes.get(window, 0) + len(block)
+                        pending_rows[0] += len(block) * window[2]
+                        if pending_boxes[window] * window[2] >= BATCH_ROWS:
+                            flush(window)
+                        elif pending_rows[0] > PENDING_ROWS:   # bound the memory
+                            flush(max(pending_boxes, key=lambda w: pending_boxes[w] * w[2]))
+                elif need_features:
+                    for chunk in _chunks(angle.boxes, CHUNK):
+                        corners = np.concatenate([b.corners for b in chunk])
                         t0 = time.perf_counter()
-                        scores[net] = getattr(self.model, net).logits(inputs)
-                        timing[net] += (time.perf_counter() - t0) * 1e3
-                    consume(scores, corners, np.full(len(corners), angle.angle_index), inputs)
+                        batch = FeatureBatch.concatenate([b.features(angle.canvas) for b in chunk])
+                        t1 = time.perf_counter()
+                        inputs = network_inputs(self.model, batch)
+                        del batch
+                        timing['features'] += (t1 - t0) * 1e3
+                        timing['whitening'] += (time.perf_counter() - t1) * 1e3
+                        scores = {}
+                        for net in nets:
+                            t0 = time.perf_counter()
+                            scores[net] = getattr(self.model, net).logits(inputs)
+                            timing[net] += (time.perf_counter() - t0) * 1e3
+                        consume(scores, corners, np.full(len(corners), angle.angle_index), inputs)
         for window in list(pending):
             flush(window)
         if total == 0:
