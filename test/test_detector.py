@@ -139,13 +139,13 @@ def _feature_threads():
 
 
 def test_the_feature_thread_gives_the_same_results_as_one_thread(scene, model):
-    """Canvases and resized boxes built in a second thread (the default) or in the caller's: identical rankings,
+    """Canvases and resized boxes built in a second thread or in the caller's (the default): identical rankings,
     scores and candidate counts, for every mode and the heatmap; no thread is left behind."""
     color, depth, mask = scene
     modes = ('cascade', 'exhaustive', 'single_small', 'chance', 'cascade_voted')
     runs = [GraspDetector(model, 'dataset', top_t=30, feature_thread=thread).detect_modes(
         color, depth, modes, mask=mask, top_k=10, heatmap=True) for thread in (True, False)]
-    assert GraspDetector(model, 'dataset').feature_thread
+    assert not GraspDetector(model, 'dataset').feature_thread     # off unless asked for
     for mode in modes:
         threaded, serial = runs[0][mode], runs[1][mode]
         assert threaded.candidates == serial.candidates > 0
@@ -171,11 +171,11 @@ def test_an_error_on_either_side_of_the_feature_thread_reaches_the_caller_and_st
 
     monkeypatch.setattr(detector_module, 'iterate_candidates', failing_after_one)
     with pytest.raises(MemoryError, match='canvas of angle 2'):
-        GraspDetector(model, 'dataset').detect(color, depth, mask=mask)
+        GraspDetector(model, 'dataset', feature_thread=True).detect(color, depth, mask=mask)
     assert not _feature_threads()
     monkeypatch.setattr(detector_module, 'iterate_candidates', real)
 
-    detector = GraspDetector(model, 'dataset')
+    detector = GraspDetector(model, 'dataset', feature_thread=True)
     monkeypatch.setattr(detector_module, 'BATCH_ROWS', 1)     # score every block at once: the thread runs ahead
     monkeypatch.setattr(WindowScorer, 'logits', lambda *args: (_ for _ in ()).throw(RuntimeError('scoring')))
     with pytest.raises(RuntimeError, match='scoring'):

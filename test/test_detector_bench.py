@@ -49,16 +49,16 @@ def test_bench_command_writes_the_contract(model, tmp_path, capsys):
                 'exhaustive_best_in_top_t', 'machine', 'naive_sampled'):
         assert key in out
     assert out['machine']['usable_cores'] >= 1 and 'torch_threads' in out['machine']
-    assert out['machine']['feature_thread'] is True
+    assert out['machine']['feature_thread'] is False
     assert out['images'] == 1 and out['per_image'][0]['candidates'] == out['candidates_per_image']
     printed = capsys.readouterr()
     assert 'cascade speed-up' in printed.out and 'bench:' in printed.err      # the table, and the progress bar
     code = main(['bench', '--data', str(tmp_path / 'data'), '--images', '1', '--model', str(tmp_path / 'model'),
                  '--profile', 'baxter_thin', '--naive-sample', '10', '--json', str(tmp_path / 'c.json'),
-                 '--no-progress', '--no-feature-thread'])
+                 '--no-progress', '--feature-thread'])
     printed = capsys.readouterr()
     assert code == 0 and 'cascade speed-up' in printed.out and 'bench:' not in printed.err
-    assert 'no second thread' in printed.out
-    serial = json.loads((tmp_path / 'c.json').read_text())
-    assert serial['machine']['feature_thread'] is False
-    assert serial['per_image'][0]['candidates'] == out['per_image'][0]['candidates']
+    assert 'a second thread' in printed.out
+    threaded = json.loads((tmp_path / 'c.json').read_text())
+    assert threaded['machine']['feature_thread'] is True
+    assert threaded['per_image'][0]['candidates'] == out['per_image'][0]['candidates']

@@ -47,6 +47,12 @@ def test_detect_writes_the_json_contract_and_pictures(frame_files, capsys):
     assert cv2.imread(str(f / 'heat.png')) is not None
     assert 'best grasp' in capsys.readouterr().out
     assert 'grasp_check' not in out
+    # --feature-thread: the same rectangles and scores
+    assert main(['detect', '--color', str(f / 'c.png'), '--depth', str(f / 'd16.png'), '--mask', str(f / 'mask.png'),
+                 '--model', str(f / 'model'), '--profile', 'baxter_thin', '--top-k', '3', '--grasp-check', 'off',
+                 '--feature-thread', '--json', str(f / 'threaded.json')]) == 0
+    threaded = json.loads((f / 'threaded.json').read_text())
+    assert threaded['rectangles'] == out['rectangles'] and threaded['candidates'] == out['candidates']
     # the robot profile's default: the depth-only check reorders the ranking and says what it did
     assert main(['detect', '--color', str(f / 'c.png'), '--depth', str(f / 'd16.png'), '--mask', str(f / 'mask.png'),
                  '--model', str(f / 'model'), '--profile', 'baxter_thin', '--json', str(f / 'checked.json')]) == 0

@@ -5,6 +5,8 @@ import argparse
 import json
 from pathlib import Path
 
+from deepgrasp_ros.commands.common_options import add_feature_thread_option
+
 DESCRIPTION = """\
 Time grasp detection on simulated frames (one object each, from the simulator; or --data DIR, a Cornell-layout
 folder) with the same model and search for every path:
@@ -34,9 +36,7 @@ def register(subparsers) -> None:
     parser.add_argument('--threads', type=int, default=1, metavar='T',
                         help='torch threads (default 1: on a shared, busy CPU two threads made every path several '
                              'times slower; 0 = torch\'s choice)')
-    parser.add_argument('--no-feature-thread', action='store_true',
-                        help='build canvases and resized boxes in the scoring thread instead of a second thread '
-                             '(the detector\'s default overlaps them with the scoring; same results)')
+    add_feature_thread_option(parser)
     parser.add_argument('--no-progress', action='store_true', help='no progress bar (for logs and scripts)')
     parser.set_defaults(func=run)
 
@@ -60,7 +60,7 @@ def run(args) -> int:
     if args.threads > 0:
         torch.set_num_threads(args.threads)
     detector = GraspDetector(load_model(args.model), profile=args.profile,
-                             feature_thread=not args.no_feature_thread)
+                             feature_thread=args.feature_thread)
     frames = dataset_frames(args.data, args.images) if args.data else sim_frames(args.images, seed=args.seed)
     machine_before = machine_description()
     timings = []

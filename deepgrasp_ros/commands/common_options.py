@@ -1,5 +1,6 @@
 """Options shared by several commands: those that read a whole dataset and train (`deepgrasp train`, `deepgrasp
-evaluate`), and the grasp-check switch of the commands that detect (`deepgrasp detect`, `deepgrasp demo`).
+evaluate`), the grasp-check switch of the commands that detect (`deepgrasp detect`, `deepgrasp demo`), and the
+detector's feature thread (`deepgrasp detect`, `deepgrasp bench`).
 
 One definition, so that the same flag means the same thing, with the same help text, in both commands. This module
 is not a subcommand itself (cli.SUBCOMMAND_MODULES does not list it).
@@ -29,6 +30,14 @@ def apply_threads(threads: int | None) -> None:
         raise InputError(f'--threads must be at least 1, got {threads}')
     import torch
     torch.set_num_threads(threads)
+
+
+def add_feature_thread_option(parser: argparse.ArgumentParser) -> None:
+    """--feature-thread: `GraspDetector(feature_thread=True)` (off by default, as in the core and the nodes)."""
+    parser.add_argument('--feature-thread', action='store_true',
+                        help='build the next angle\'s canvas and resized boxes in a second thread while the '
+                             'networks score: the same results, about 1.2x faster with --threads 1 on otherwise '
+                             'idle cores, slower when other work keeps the cores busy')
 
 
 def add_augment_option(parser: argparse.ArgumentParser) -> None:

@@ -7,7 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from deepgrasp_ros.commands.common_options import add_grasp_check_option, grasp_check_choice
+from deepgrasp_ros.commands.common_options import (add_feature_thread_option, add_grasp_check_option,
+                                                   grasp_check_choice)
 
 DESCRIPTION = """\
 Detect grasps in one RGB-D frame with the two-stage cascade (paper: a small network scores every candidate
@@ -49,6 +50,7 @@ def register(subparsers) -> None:
                         help='candidates the small network passes to the large one (default: the profile, 100)')
     parser.add_argument('--threads', type=int, default=0, metavar='T',
                         help='torch threads (default 0 = torch\'s choice; 1 is faster on a busy shared CPU)')
+    add_feature_thread_option(parser)
     parser.add_argument('--json', required=True, metavar='OUT', help='write the result as JSON here')
     parser.add_argument('--draw', metavar='PNG', help='write the annotated frame here')
     parser.add_argument('--heatmap', metavar='PNG', help='write a per-angle score heatmap (paper Fig. 9) here')
@@ -191,7 +193,7 @@ def run(args) -> int:
         from deepgrasp_ros.core.networks import load_model
         model = load_model(args.model)
     detector = GraspDetector(model, profile=args.profile, mode=args.mode, top_t=args.top_t,
-                             grasp_check=grasp_check_choice(args.grasp_check))
+                             grasp_check=grasp_check_choice(args.grasp_check), feature_thread=args.feature_thread)
     result = detector.detect(color, depth, mask=mask, top_k=args.top_k, background_color=background_color,
                              background_depth=background_depth, heatmap=bool(args.heatmap))
     payload = result.to_dict()

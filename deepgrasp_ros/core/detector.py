@@ -506,13 +506,14 @@ class GraspDetector:
     profile's, 100); seed: for the 'chance' mode; grasp_check: run the depth-only grasp check after the ranking
     (None: the profile's `grasp_check`); gripper: its `grasp_check.GripperGeometry` (None: from the profile's
     opening_m, or the generic label gripper); feature_thread: build the next angle's canvas and resized boxes in a
-    second thread while this one scores (`_searched_angles`; the same results, about 1.2x faster with one torch
-    thread on two cores; False: everything in the calling thread).
+    second thread while this one scores (`_searched_angles`; the same results; about 1.2x faster with one torch
+    thread on two otherwise idle cores, but slower when other processes keep the cores busy, as the node suite's
+    do on two cores; off by default).
     """
 
     def __init__(self, model, profile: str | SearchProfile = 'dataset', mode: str = 'cascade',
                  top_t: int | None = None, seed: int = 0, segmentation_params: dict | None = None,
-                 grasp_check: bool | None = None, gripper=None, feature_thread: bool = True):
+                 grasp_check: bool | None = None, gripper=None, feature_thread: bool = False):
         self.model = model
         self.profile = load_profile(profile) if isinstance(profile, str) else profile
         self.mode = _canonical_mode(mode)

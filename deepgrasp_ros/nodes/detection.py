@@ -41,6 +41,9 @@ PARAMETERS = {
     'max_frame_age': 'seconds: the service refuses to work when the newest camera frame is older (stale camera)',
     'max_mask_lag': 'seconds the frame of the newest object mask may be older than that (segmentation lag)',
     'torch_threads': 'CPU threads for the networks; 0 = torch\'s default (1 is faster on a busy, shared machine)',
+    'feature_thread': 'build the next angle\'s canvas and resized boxes in a second thread while the networks '
+                      'score (same results; about 1.2x faster on idle cores with torch_threads 1, slower when the '
+                      'other nodes keep two cores busy)',
     'min_valid_depth': 'fraction of valid depth pixels below which a frame is refused',
     'pre_grasp_distance': 'metres back along the approach direction for the pre-grasp pose',
     'base_T_camera': 'camera-to-base extrinsic, 16 numbers row-major; [0.0] = the robot profile\'s (calibrate it)',
@@ -72,7 +75,8 @@ class DetectionNode(Node):
                 from deepgrasp_ros.core.detector import GraspDetector
                 detector = GraspDetector(None, profile=profile, mode='chance', **check)
             else:
-                detector = load_detector(s['model'], profile=profile, mode=s['mode'], **check)
+                detector = load_detector(s['model'], profile=profile, mode=s['mode'],
+                                         feature_thread=s['feature_thread'], **check)
         self.detector = detector
         streams = ('color', 'depth', 'info', 'mask') if s['use_mask_topic'] else ('color', 'depth', 'info')
         self.inputs = common.CameraInputs(self, streams, slop_s=s['slop'], queue_size=s['queue_size'],
