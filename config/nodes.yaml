@@ -46,7 +46,7 @@
     max_mask_lag: 10.0           # seconds the newest mask's frame may lag behind that (a slow table-plane fit)
     min_valid_depth: 0.01        # fraction of valid depth pixels below which a frame is refused
     torch_threads: 0             # CPU threads for the networks; 0 = torch's default (1 helps on a busy machine)
-    feature_thread: false        # canvases and box resizing in a second thread: 1.2x on idle cores, slower on 2 busy ones
+    feature_thread: false        # canvases and box resizing in a second thread: 1.2x on idle cores, no gain on 2 busy ones
     pre_grasp_distance: 0.10     # metres back along the approach for the pre-grasp pose (the paper's 10 cm)
     base_T_camera: [0.0]         # camera-to-base, 16 numbers row-major; [0.0] = robots.yaml's (deepgrasp calibrate)
 

@@ -37,7 +37,7 @@ def add_feature_thread_option(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--feature-thread', action='store_true',
                         help='build the next angle\'s canvas and resized boxes in a second thread while the '
                              'networks score: the same results, about 1.2x faster with --threads 1 on otherwise '
-                             'idle cores, slower when other work keeps the cores busy')
+                             'idle cores, no gain (one node-suite run was slower) when other work keeps them busy')
 
 
 def add_augment_option(parser: argparse.ArgumentParser) -> None:

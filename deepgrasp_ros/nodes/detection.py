@@ -42,8 +42,8 @@ PARAMETERS = {
     'max_mask_lag': 'seconds the frame of the newest object mask may be older than that (segmentation lag)',
     'torch_threads': 'CPU threads for the networks; 0 = torch\'s default (1 is faster on a busy, shared machine)',
     'feature_thread': 'build the next angle\'s canvas and resized boxes in a second thread while the networks '
-                      'score (same results; about 1.2x faster on idle cores with torch_threads 1, slower when the '
-                      'other nodes keep two cores busy)',
+                      'score (same results; about 1.2x faster on idle cores with torch_threads 1; no free core, '
+                      'and one latency run slower, when the other nodes keep two cores busy)',
     'min_valid_depth': 'fraction of valid depth pixels below which a frame is refused',
     'pre_grasp_distance': 'metres back along the approach direction for the pre-grasp pose',
     'base_T_camera': 'camera-to-base extrinsic, 16 numbers row-major; [0.0] = the robot profile\'s (calibrate it)',
