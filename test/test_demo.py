@@ -29,6 +29,12 @@ def test_demo_runs_trials_and_writes_the_contract_json(tmp_path, capsys):
         assert isinstance(attempt['lifted'], bool)
         assert attempt['lifted'] or attempt['reason']   # a failure always says why
     assert set(result['per_category']) == {trial['category']}
+    # the paired test counts this one scene in exactly one cell, and it is printed
+    paired = result['mcnemar']
+    learned_won, control_won = trial['learned']['lifted'], trial['control']['lifted']
+    assert (paired['learned_only'], paired['control_only']) == (int(learned_won and not control_won),
+                                                                int(control_won and not learned_won))
+    assert paired['p_value'] == 1.0 and 'exact McNemar p' in printed
     assert result['object_set'] == 'household' and 'others' in result['paper']['per_category']
     # the robot profile runs the depth-only grasp check by default, and each learned attempt says what it did
     assert result['grasp_check'] is True
