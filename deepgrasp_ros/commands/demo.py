@@ -568,16 +568,18 @@ def run(args) -> int:
     print()
     print_table(table, methods, totals, paper_categories)
     paper = PAPER_SUCCESS.get(runner.name)
-    paired = None
+    mcnemar = None
     if 'control' in totals:
         paired = paired_comparison([(r.attempts['learned'].lifted, r.attempts['control'].lifted) for r in records])
+        mcnemar = {'learned_only': paired['only_first'], 'control_only': paired['only_second'],
+                   'both': paired['both'], 'neither': paired['neither'], 'p_value': paired['p_value']}
     print(f'\nlearned {100 * totals["learned"]["success_rate"]:.0f}% of {len(records)} trials'
           + (f', control {100 * totals["control"]["success_rate"]:.0f}%' if 'control' in totals else '')
           + f' (paper: {100 * paper:.0f}% {runner.profile.robot}, control 31%); {skipped} ungraspable scene(s) '
           f'redrawn, {time.perf_counter() - start:.0f} s')
-    if paired is not None:
-        print(f'paired on the same scenes: learned only {paired["only_first"]}, control only {paired["only_second"]}, '
-              f'exact McNemar p = {paired["p_value"]:.2g}')
+    if mcnemar is not None:
+        print(f'paired on the same scenes: learned only {mcnemar["learned_only"]}, control only '
+              f'{mcnemar["control_only"]}, exact McNemar p = {mcnemar["p_value"]:.2g}')
     if args.json:
         learned = totals['learned']
         payload = {
@@ -588,9 +590,7 @@ def run(args) -> int:
             'visual_servoing': runner.profile.visual_servoing,
             'trials': learned['trials'], 'successes': learned['successes'], 'success_rate': learned['success_rate'],
             'learned': learned, 'baseline': totals.get('control'), 'per_category': table,
-            'mcnemar': None if paired is None else {
-                'learned_only': paired['only_first'], 'control_only': paired['only_second'],
-                'both': paired['both'], 'neither': paired['neither'], 'p_value': paired['p_value']},
+            'mcnemar': mcnemar,
             'object_set': runner.world.object_set,
             'skipped_scenes': skipped, 'paper': {'success_rate': paper, 'control_success_rate': 0.31,
                                                  'per_category': paper_categories},

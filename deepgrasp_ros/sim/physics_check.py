@@ -52,7 +52,7 @@ def sim_check(setting: str, objects: str = 'test', scenes: int = 50, seed: int =
 
     spec = gripper_spec(setting)
     world = SimWorld(seed=seed, objects=objects, **({} if object_set is None else {'object_set': object_set}))
-    overall = {'positive': [], 'negative': [], 'control': []}
+    overall = {'positive': [], 'negative': [], 'control': [], 'scenes': 0}
     per_category: dict = defaultdict(lambda: {'positive': [], 'negative': [], 'control': [], 'scenes': 0})
     per_family: dict = defaultdict(lambda: {'positive': [], 'negative': [], 'control': [], 'scenes': 0})
     per_kind: dict = defaultdict(list)
@@ -70,14 +70,13 @@ def sim_check(setting: str, objects: str = 'test', scenes: int = 50, seed: int =
             frame = world.render(noise=False)
             category = world.objects[0].category
             family = getattr(world.objects[0].spec, 'family', category)
-            groups = (per_category[category], per_family[family])
+            groups = (overall, per_category[category], per_family[family])
             for group in groups:
                 group['scenes'] += 1
             labels = world.labels_for_frame(frame, spec=spec)
             for label in labels:
                 outcome = world.execute_rectangle(frame, label.corners, spec)
                 kind = 'positive' if label.positive else 'negative'
-                overall[kind].append(outcome.success)
                 for group in groups:
                     group[kind].append(outcome.success)
                 per_kind[label.kind].append(outcome.success)
@@ -89,7 +88,6 @@ def sim_check(setting: str, objects: str = 'test', scenes: int = 50, seed: int =
             control = control_rectangle_for(frame, 1, spec.open_width_m) if graspable else None
             if control is not None:
                 outcome = world.execute_rectangle(frame, control, spec)
-                overall['control'].append(outcome.success)
                 for group in groups:
                     group['control'].append(outcome.success)
                 if not outcome.success:
